@@ -1,0 +1,341 @@
+"""Atari preprocessing: small hand-written gymnasium wrappers and ``make_atari_env``.
+
+``make_atari_env`` wraps a raw ALE environment in this order, innermost first::
+
+    EpisodeStats -> NoopResetEnv (noop_max > 0) -> MaxAndSkipEnv -> EpisodicLifeEnv (episodic_life)
+    -> FireResetEnv (game has FIRE) -> WarpFrame -> ClipRewardEnv (clip_reward)
+    -> FrameStack (frame_stack >= 1)
+
+What each wrapper guarantees:
+
+- ``EpisodeStats(env)``: when the *real* game ends (terminated or truncated by the
+  emulator), that step's info carries ``info["episode"] = {"r": float, "l": int}``: the
+  raw, unclipped return of the whole game (all lives) and its number of emulator frames.
+  It sits innermost, so life-loss terminations and reward clipping above it never touch
+  these numbers. The outer wrappers pass that info dict through unchanged.
+- ``NoopResetEnv(env, noop_max=30)``: every reset is followed by ``n`` NOOP actions,
+  ``n`` uniform in ``[1, noop_max]`` drawn from ``env.unwrapped.np_random`` (so
+  ``reset(seed=...)`` makes it reproducible). ``last_noops`` holds the last ``n``.
+- ``MaxAndSkipEnv(env, skip=4)``: one agent step repeats the action ``skip`` times, sums
+  the rewards and returns the pixel-wise max of the last two frames (Atari sprites
+  flicker between frames). If the game ends early, it stops there; if only one frame was
+  seen, that frame is returned.
+- ``EpisodicLifeEnv(env)``: losing a life returns ``terminated=True`` (a learning signal),
+  but the game goes on: ``reset()`` then only takes one NOOP step. It truly resets the
+  game when it is really over (``was_real_done``) or when a seed is passed.
+- ``FireResetEnv(env)``: after reset, presses FIRE (action 1) then action 2, as the usual
+  DQN wrappers do; games such as Breakout do not start until FIRE is pressed.
+- ``ClipRewardEnv(env)``: reward becomes its sign, a float in ``{-1.0, 0.0, 1.0}``.
+- ``WarpFrame(env, size=84)``: RGB frame -> grayscale -> ``(size, size)`` uint8.
+- ``FrameStack(env, k=4)``: uint8 observations of shape ``(k, size, size)``, channels
+  first, oldest frame first. At reset the stack holds ``k`` copies of the first frame
+  (the first frame is REPEATED, never zero-padded: this is a project-wide convention the
+  replay buffer relies on when it rebuilds stacks near an episode start). Every call
+  returns a new array that later steps never modify, so ``obs`` and ``next_obs`` can be
+  stored as they are.
+
+Public API::
+
+    make_atari_env(env_id, seed=None, *, frame_stack=4, noop_max=30, frame_skip=4,
+                   episodic_life=True, clip_reward=True, screen_size=84,
+                   render_mode=None) -> gym.Env
+    list_atari_env_ids() -> list[str]
+
+``make_atari_env`` accepts ``*NoFrameskip-v4`` ids and ``ALE/*-v5`` ids. For v5 ids it
+passes ``frameskip=1, repeat_action_probability=0.0`` to ``gym.make``: v5 would otherwise
+skip 4 frames itself on top of ``MaxAndSkipEnv``'s 4 (16 frames per agent step), and its
+sticky actions (0.25) would make results differ from the NoFrameskip-v4 pipeline this
+preprocessing was validated with. Both families end the game at 108,000 emulator frames.
+
+Seeding: ``make_atari_env(..., seed=s)`` only seeds ``action_space`` and
+``observation_space``. The caller must pass the seed to the first reset,
+``env.reset(seed=s)``, which seeds the emulator and the no-op draws.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from typing import Any, SupportsFloat
+
+import ale_py
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dqn_core.errors import UsageError
+
+__all__ = [
+    "ClipRewardEnv",
+    "EpisodeStats",
+    "EpisodicLifeEnv",
+    "FireResetEnv",
+    "FrameStack",
+    "MaxAndSkipEnv",
+    "NoopResetEnv",
+    "WarpFrame",
+    "list_atari_env_ids",
+    "make_atari_env",
+]
+
+Info = dict[str, Any]
+Step = tuple[np.ndarray, SupportsFloat, bool, bool, Info]
+
+LIST_ENVS_HINT = "list ids with: python scripts/list_envs.py"
+
+
+class EpisodeStats(gym.Wrapper):
+    """Adds ``info["episode"] = {"r", "l"}`` (raw return, emulator frames) at game end."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        frameskip = getattr(env.unwrapped, "_frameskip", 1)
+        if not isinstance(frameskip, int):
+            raise TypeError(f"EpisodeStats needs a fixed int frameskip, got {frameskip!r}")
+        self.frames_per_step = frameskip
+        self.episode_return = 0.0
+        self.episode_frames = 0
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        self.episode_return = 0.0
+        self.episode_frames = 0
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: int) -> Step:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.episode_return += float(reward)
+        self.episode_frames += self.frames_per_step
+        if terminated or truncated:
+            info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
+        return obs, reward, terminated, truncated, info
+
+
+class NoopResetEnv(gym.Wrapper):
+    """After each reset, takes a random number of NOOPs in ``[1, noop_max]``."""
+
+    def __init__(self, env: gym.Env, noop_max: int = 30) -> None:
+        super().__init__(env)
+        assert noop_max >= 1
+        assert env.unwrapped.get_action_meanings()[0] == "NOOP"
+        self.noop_max = noop_max
+        self.last_noops = 0
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        # Draw after the inner reset: reset(seed=...) has just reseeded np_random.
+        self.last_noops = int(self.unwrapped.np_random.integers(1, self.noop_max + 1))
+        for _ in range(self.last_noops):
+            obs, _, terminated, truncated, info = self.env.step(0)
+            if terminated or truncated:
+                # No seed here: reseeding would replay the same game-ending no-ops.
+                obs, info = self.env.reset(options=options)
+        return obs, info
+
+
+class MaxAndSkipEnv(gym.Wrapper):
+    """Repeats each action ``skip`` times; returns the max of the last two frames."""
+
+    def __init__(self, env: gym.Env, skip: int = 4) -> None:
+        super().__init__(env)
+        assert skip >= 1
+        assert env.observation_space.shape is not None
+        self.skip = skip
+        self._frames = np.zeros((2, *env.observation_space.shape), dtype=env.observation_space.dtype)
+
+    def step(self, action: int) -> Step:
+        total_reward = 0.0
+        frames_seen = 0
+        for _ in range(self.skip):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            # Alternate slots so the buffer always holds the two most recent frames.
+            self._frames[frames_seen % 2] = obs
+            frames_seen += 1
+            total_reward += float(reward)
+            if terminated or truncated:
+                break
+        if frames_seen == 1:  # slot 1 is stale (or never written)
+            return self._frames[0].copy(), total_reward, terminated, truncated, info
+        return self._frames.max(axis=0), total_reward, terminated, truncated, info
+
+
+class EpisodicLifeEnv(gym.Wrapper):
+    """Signals ``terminated=True`` on life loss; only resets the game when it is over."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.lives = 0
+        self.was_real_done = True
+
+    def step(self, action: int) -> Step:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.was_real_done = terminated or truncated
+        lives = self.unwrapped.ale.lives()
+        # lives == 0 is the real game over, already signalled by the game itself.
+        if 0 < lives < self.lives:
+            terminated = True
+        self.lives = lives
+        return obs, reward, terminated, truncated, info
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        if self.was_real_done or seed is not None:
+            obs, info = self.env.reset(seed=seed, options=options)
+        else:
+            # A life was lost: keep playing the same game, one NOOP to get a fresh frame.
+            obs, _, terminated, truncated, info = self.env.step(0)
+            if terminated or truncated:
+                obs, info = self.env.reset(options=options)
+        self.was_real_done = False
+        self.lives = self.unwrapped.ale.lives()
+        return obs, info
+
+
+class FireResetEnv(gym.Wrapper):
+    """After reset, presses FIRE (action 1) then action 2 to start the game."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        meanings = env.unwrapped.get_action_meanings()
+        assert len(meanings) >= 3 and meanings[1] == "FIRE"
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        for action in (1, 2):
+            obs, _, terminated, truncated, info = self.env.step(action)
+            if terminated or truncated:  # rare: start over, without reseeding
+                return self.reset(options=options)
+        return obs, info
+
+
+class ClipRewardEnv(gym.RewardWrapper):
+    """Replaces the reward by its sign: -1.0, 0.0 or 1.0."""
+
+    def reward(self, reward: SupportsFloat) -> float:
+        return float(np.sign(float(reward)))
+
+
+class WarpFrame(gym.ObservationWrapper):
+    """RGB frame -> grayscale, resized to ``(size, size)`` uint8 with area interpolation."""
+
+    def __init__(self, env: gym.Env, size: int = 84) -> None:
+        super().__init__(env)
+        self.size = size
+        self.observation_space = spaces.Box(low=0, high=255, shape=(size, size), dtype=np.uint8)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        gray = cv2.cvtColor(observation, cv2.COLOR_RGB2GRAY)
+        return cv2.resize(gray, (self.size, self.size), interpolation=cv2.INTER_AREA)
+
+
+class FrameStack(gym.Wrapper):
+    """Stacks the last ``k`` frames on a new first axis, oldest first."""
+
+    def __init__(self, env: gym.Env, k: int = 4) -> None:
+        super().__init__(env)
+        assert k >= 1
+        space = env.observation_space
+        assert isinstance(space, spaces.Box)
+        self.k = k
+        self.observation_space = spaces.Box(
+            low=np.repeat(space.low[None], k, axis=0),
+            high=np.repeat(space.high[None], k, axis=0),
+            dtype=space.dtype,
+        )
+        # Ring buffer: slot `_oldest` holds the oldest frame.
+        self._frames = np.zeros((k, *space.shape), dtype=space.dtype)
+        self._oldest = 0
+
+    def _stack(self) -> np.ndarray:
+        # np.concatenate always allocates, so callers never see internal memory.
+        return np.concatenate((self._frames[self._oldest :], self._frames[: self._oldest]))
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._frames[:] = obs  # k copies of the first frame, not zeros
+        self._oldest = 0
+        return self._stack(), info
+
+    def step(self, action: int) -> Step:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._frames[self._oldest] = obs  # overwrite the oldest frame
+        self._oldest = (self._oldest + 1) % self.k
+        return self._stack(), reward, terminated, truncated, info
+
+
+def list_atari_env_ids() -> list[str]:
+    """All registered ``*NoFrameskip-v4`` and ``ALE/*-v5`` ids, sorted."""
+    gym.register_envs(ale_py)
+    return sorted(
+        env_id
+        for env_id in gym.registry
+        if env_id.endswith("NoFrameskip-v4") or (env_id.startswith("ALE/") and env_id.endswith("-v5"))
+    )
+
+
+def _game_key(env_id: str) -> str:
+    """'ALE/Pong-v5', 'PongNoFrameskip-v4', 'pong' -> 'pong'."""
+    name = re.sub(r"-v\d+$", "", env_id.removeprefix("ALE/"))
+    return name.replace("NoFrameskip", "").replace("Deterministic", "").lower()
+
+
+def _unknown_id_message(env_id: str, known: list[str]) -> str:
+    # Match on the game name, then suggest an id of the family the user seems to want.
+    by_game: dict[str, list[str]] = {}
+    for known_id in known:
+        by_game.setdefault(_game_key(known_id), []).append(known_id)
+    games = difflib.get_close_matches(_game_key(env_id), list(by_game), n=1, cutoff=0.6)
+    message = f"unknown Atari env id {env_id!r}; "
+    if games:
+        candidates = by_game[games[0]]
+        want_v5 = env_id.startswith("ALE/")
+        candidates.sort(key=lambda c: c.startswith("ALE/") != want_v5)
+        message += f"did you mean {candidates[0]}? "
+    return message + LIST_ENVS_HINT
+
+
+def make_atari_env(
+    env_id: str,
+    seed: int | None = None,
+    *,
+    frame_stack: int = 4,
+    noop_max: int = 30,
+    frame_skip: int = 4,
+    episodic_life: bool = True,
+    clip_reward: bool = True,
+    screen_size: int = 84,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Builds the standard DQN Atari pipeline (see the module docstring for the order).
+
+    ``seed`` seeds the action and observation spaces only; pass it to the first
+    ``env.reset(seed=seed)`` as well to seed the emulator and the no-ops.
+    """
+    known = list_atari_env_ids()
+    if env_id not in known:
+        if env_id in gym.registry and "ale_py" not in str(gym.registry[env_id].entry_point):
+            raise UsageError(f"{env_id} is not an Atari game; use algos/dqn_cartpole.py for vector observations")
+        raise UsageError(_unknown_id_message(env_id, known))
+    make_kwargs: dict[str, Any] = {}
+    if env_id.startswith("ALE/"):
+        # Frame skipping only in MaxAndSkipEnv, and no sticky actions (see module docstring).
+        make_kwargs = {"frameskip": 1, "repeat_action_probability": 0.0}
+    env: gym.Env = gym.make(env_id, render_mode=render_mode, **make_kwargs)
+
+    env = EpisodeStats(env)
+    if noop_max > 0:
+        env = NoopResetEnv(env, noop_max=noop_max)
+    env = MaxAndSkipEnv(env, skip=frame_skip)
+    if episodic_life:
+        env = EpisodicLifeEnv(env)
+    if "FIRE" in env.unwrapped.get_action_meanings():
+        env = FireResetEnv(env)
+    env = WarpFrame(env, size=screen_size)
+    if clip_reward:
+        env = ClipRewardEnv(env)
+    if frame_stack >= 1:
+        env = FrameStack(env, k=frame_stack)
+
+    if seed is not None:
+        env.action_space.seed(seed)
+        env.observation_space.seed(seed)
+    return env

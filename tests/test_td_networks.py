@@ -1,0 +1,92 @@
+"""TD math against hand-computed numbers, and the networks' shapes and scaling."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dqn_core.networks import DuelingHead, NatureCNN, QNetwork
+from dqn_core.schedules import linear_schedule
+from dqn_core.td import double_td_target, dqn_loss, td_target
+
+REWARD = torch.tensor([1.0, 0.0, -1.0])
+# Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps).
+TERMINATED = torch.tensor([0.0, 1.0, 0.0])
+NEXT_Q_TARGET = torch.tensor([[2.0, 5.0], [3.0, 1.0], [4.0, -2.0]])
+NEXT_Q_ONLINE = torch.tensor([[9.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
+
+
+def test_td_target_by_hand():
+    y = td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=0.5)
+    # 1 + 0.5 * 5 = 3.5 ; 0 (terminated) ; -1 + 0.5 * 4 = 1.0 (truncated still bootstraps)
+    assert y.tolist() == [3.5, 0.0, 1.0]
+
+
+def test_double_target_differs_from_dqn_target():
+    y = double_td_target(REWARD, TERMINATED, NEXT_Q_ONLINE, NEXT_Q_TARGET, gamma=0.5)
+    # online argmax of row 0 is action 0, valued 2.0 by the target net: 1 + 0.5 * 2 = 2.0
+    assert y.tolist() == [2.0, 0.0, 1.0]
+    assert y[0] != td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=0.5)[0]
+
+
+def test_losses_by_hand_and_no_gradient_into_target():
+    q_sa = torch.tensor([1.0, 0.0, 2.0], requires_grad=True)
+    target = torch.tensor([3.0, 0.5, 2.0], requires_grad=True)
+    mse = dqn_loss(q_sa, target, "mse")
+    huber = dqn_loss(q_sa, target, "huber")
+    assert mse.item() == pytest.approx((4.0 + 0.25 + 0.0) / 3)
+    # errors 2 (linear part: 2 - 0.5) and 0.5 (quadratic part: 0.5 * 0.25)
+    assert huber.item() == pytest.approx((1.5 + 0.125 + 0.0) / 3)
+    mse.backward()
+    assert target.grad is None and q_sa.grad is not None
+    with pytest.raises(ValueError, match="mse"):
+        dqn_loss(q_sa, target, "l1")
+    with pytest.raises(ValueError, match="gamma"):
+        td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=1.5)
+
+
+def test_targets_carry_no_graph():
+    next_q = torch.randn(4, 3, requires_grad=True)
+    assert not td_target(torch.zeros(4), torch.zeros(4), next_q, 0.9).requires_grad
+    assert not double_td_target(torch.zeros(4), torch.zeros(4), next_q, next_q, 0.9).requires_grad
+
+
+def test_mlp_shapes():
+    net = QNetwork(4, 2)
+    assert net(torch.zeros(7, 4)).shape == (7, 2)
+    assert QNetwork(6, 3, hidden=(16,), dueling=True)(torch.zeros(2, 6)).shape == (2, 3)
+
+
+def test_nature_cnn_shapes_and_scaling():
+    torch.manual_seed(0)
+    net = NatureCNN(6)
+    frames = torch.randint(0, 256, (3, 4, 84, 84), dtype=torch.uint8)
+    q = net(frames)
+    assert q.shape == (3, 6)
+    # uint8 in, the network divides by 255 itself: same as feeding the scaled floats to the layers
+    by_hand = net.head(net.torso(frames.float() / 255.0))
+    assert torch.allclose(q, by_hand)
+    assert not torch.allclose(q, net.head(net.torso(frames.float())))
+    assert NatureCNN(4, dueling=True)(frames).shape == (3, 4)
+
+
+def test_dueling_advantages_have_zero_mean_and_value_is_identifiable():
+    torch.manual_seed(0)
+    head = DuelingHead(5, 4)
+    features = torch.randn(8, 5)
+    q = head(features)
+    value = head.value(features)
+    advantage = q - value
+    assert torch.allclose(advantage.mean(dim=1), torch.zeros(8), atol=1e-6)
+    assert torch.allclose(q.mean(dim=1, keepdim=True), value, atol=1e-6)
+    # Q = V + A - mean(A), computed by hand
+    a = head.advantage(features)
+    assert torch.allclose(q, value + a - a.mean(dim=1, keepdim=True))
+
+
+def test_linear_schedule():
+    assert linear_schedule(1.0, 0.05, 100, 0) == 1.0
+    assert linear_schedule(1.0, 0.05, 100, 50) == pytest.approx(0.525)
+    assert linear_schedule(1.0, 0.05, 100, 100) == pytest.approx(0.05)
+    assert linear_schedule(1.0, 0.05, 100, 10_000) == 0.05
+    assert linear_schedule(1.0, 0.05, 0, 0) == 0.05
