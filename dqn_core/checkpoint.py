@@ -18,9 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-
-class CheckpointError(RuntimeError):
-    """A checkpoint could not be written or read; the message names the file."""
+from dqn_core.errors import CheckpointError
 
 
 def _tensors(value: Any) -> Any:
@@ -33,6 +31,12 @@ def _tensors(value: Any) -> Any:
     return value
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     path = Path(path)
     try:
@@ -41,6 +45,7 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     except OSError as err:
         raise CheckpointError(f"cannot write checkpoint in {path.parent}: {err.strerror or err}") from None
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the usual permissions
         with os.fdopen(fd, "wb") as f:
             torch.save(_tensors(state), f)
             f.flush()

@@ -36,7 +36,7 @@ class EvalResult(NamedTuple):
         return float(np.mean(self.lengths))
 
 
-def _stats(env: gym.Env) -> EpisodeStats:
+def episode_stats(env: gym.Env) -> EpisodeStats:
     while not isinstance(env, EpisodeStats):
         if not isinstance(env, gym.Wrapper):
             raise TypeError("evaluate() needs an env wrapped in dqn_core.atari.EpisodeStats")
@@ -67,7 +67,7 @@ def evaluate(
     max_steps: int = 108_000,
     seed: int | None = None,
 ) -> EvalResult:
-    stats = _stats(env)
+    stats = episode_stats(env)
     rng = np.random.default_rng(seed)
     returns: list[float] = []
     lengths: list[int] = []

@@ -9,7 +9,8 @@
   the mean advantage makes V identifiable: ``V(s) == Q(s, .).mean()``.
 
 Both networks run on CPU or CUDA (move them with ``.to(device)``) and carry their constructor
-arguments in ``self.config`` so checkpoints can say which architecture they hold.
+arguments in ``self.config`` so checkpoints can say which architecture they hold;
+``build_q_network(config)`` makes a fresh network from such a config.
 """
 
 from __future__ import annotations
@@ -87,3 +88,10 @@ class NatureCNN(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.torso(obs.float() / 255.0))
+
+
+def build_q_network(config: dict) -> QNetwork | NatureCNN:
+    """Rebuilds a network from its ``config`` (as stored in model files and checkpoints)."""
+    if "in_channels" in config:
+        return NatureCNN(**config)
+    return QNetwork(**config)

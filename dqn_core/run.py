@@ -1,9 +1,10 @@
 """What every training file does around its loop.
 
 - ``parse_args(Args)``: tyro parses the command line into the ``Args`` dataclass, then
-  ``check_args`` rejects impossible settings before any env or network is built. From then on an
-  uncaught ``UsageError`` (bad flag value, unknown env id, wrong action space) prints one line,
-  ``error: ...``, and exits with code 2 instead of a traceback.
+  ``check_args`` rejects impossible settings before any env or network is built. With
+  ``--resume PATH``, every flag not given defaults to the value saved in that checkpoint. From then
+  on the errors of ``dqn_core.errors`` print one line, ``error: ...``, and exit with code 2 (bad
+  input) or 3 (training diverged) instead of a traceback.
 - ``pick_device("auto" | "cpu" | "cuda" | "mps")``, ``seed_everything(seed, deterministic)``.
 - ``make_run_dir(args, default_name)``: ``<output_dir>/<run_name>/`` with ``config.json`` (the
   args) inside; the default run name is ``<env>__<exp>__<seed>__<unix time>``.
@@ -25,16 +26,21 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
-from dqn_core.errors import UsageError
+from dqn_core.checkpoint import load_checkpoint
+from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 
 T = TypeVar("T")
 
 
-def _usage_hook(kind, value, traceback) -> None:
-    if issubclass(kind, UsageError):
-        sys.stdout.flush()
-        print(f"error: {value}", file=sys.stderr, flush=True)
-        os._exit(2)
+_EXIT_CODES = {UsageError: 2, CheckpointError: 2, TrainingDiverged: 3}
+
+
+def _one_line_errors(kind, value, traceback) -> None:
+    for error, code in _EXIT_CODES.items():
+        if issubclass(kind, error):
+            sys.stdout.flush()
+            print(("\n" if sys.stdout.isatty() else "") + f"error: {value}", file=sys.stderr, flush=True)
+            os._exit(code)  # after an uncaught exception, only _exit can choose the exit code
     sys.__excepthook__(kind, value, traceback)
 
 
@@ -69,16 +75,33 @@ def check_args(args: Any) -> None:
     if "learning_starts" in a and "total_timesteps" in a:
         need(a["learning_starts"] < a["total_timesteps"],
              f"--learning-starts {a['learning_starts']} leaves no training in --total-timesteps {a['total_timesteps']}")
+    if a.get("swanlab"):
+        raise UsageError("SwanLab logging is not built in; logs go to TensorBoard (<run>/tb); drop --swanlab")
+    if a.get("optimize_memory_usage") is False:
+        raise UsageError("the frame buffer always stores each frame once; --no-optimize-memory-usage is not offered")
     if "device" in a:
         need(a["device"] in ("auto", "cpu", "cuda", "mps") or a["device"].startswith("cuda:"),
              f"--device must be auto, cpu, cuda or mps, got {a['device']!r}")
 
 
+def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:
+    """With --resume PATH on the command line, the checkpoint's saved args become the defaults."""
+    path = next((argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--resume"), None)
+    path = next((a.split("=", 1)[1] for a in argv if a.startswith("--resume=")), path)
+    if path is None:
+        return None
+    saved = load_checkpoint(path)
+    if "args" not in saved:
+        raise CheckpointError(f"{path} is a model file, not a training checkpoint; resume from <run>/checkpoints/")
+    names = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: v for k, v in saved["args"].items() if k in names})
+
+
 def parse_args(cls: type[T]) -> T:
     import tyro
 
-    sys.excepthook = _usage_hook
-    args = tyro.cli(cls)
+    sys.excepthook = _one_line_errors
+    args = tyro.cli(cls, default=_resume_defaults(cls, sys.argv[1:]))
     check_args(args)
     return args
 
@@ -105,8 +128,9 @@ def seed_everything(seed: int, deterministic: bool) -> None:
 
 
 def make_run_dir(args: Any, default_name: str) -> Path:
-    name = args.run_name or default_name
-    run_dir = Path(args.output_dir) / name
+    """Creates the run folder and writes config.json; fills in ``args.run_name`` if it was unset."""
+    args.run_name = args.run_name or default_name
+    run_dir = Path(args.output_dir) / args.run_name
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
@@ -119,16 +143,19 @@ def make_run_dir(args: Any, default_name: str) -> Path:
 class RunLogger:
     """TensorBoard scalars plus a throttled one-line progress display."""
 
-    def __init__(self, run_dir: Path, total_steps: int, start_step: int = 0, every_s: float = 0.25):
+    def __init__(self, run_dir: Path, total_steps: int, start_step: int = 0, purge_step: int | None = None,
+                 every_s: float = 0.25):
+        if os.environ.get("DQN_PROGRESS_SECONDS"):  # tests and logs can ask for a given refresh
+            every_s = float(os.environ["DQN_PROGRESS_SECONDS"])
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(str(run_dir / "tb"))
+        # purge_step drops events a killed run logged after the checkpoint it is resumed from
+        self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         self.total_steps = total_steps
         self.tty = sys.stdout.isatty()
-        self.every_s = every_s if self.tty else 10.0  # plain lines, not a flood, in logs and CI
-        self.start_time = time.time()
-        self.start_step = start_step
-        self.last_print = 0.0
+        self.every_s = every_s if self.tty or "DQN_PROGRESS_SECONDS" in os.environ else 10.0  # no flood in logs
+        self.last_print = time.time()
+        self.last_step = start_step
         self.last_return: float | None = None
         self.last_eval: float | None = None
 
@@ -140,15 +167,13 @@ class RunLogger:
         self.scalar("charts/episodic_return", episode_return, step)
         self.scalar("charts/episodic_length", length, step)
 
-    def sps(self, step: int) -> int:
-        return int((step - self.start_step) / max(time.time() - self.start_time, 1e-9))
-
     def progress(self, step: int, epsilon: float, force: bool = False) -> None:
+        """Steps per second are measured since the previous line, so they show the current phase."""
         now = time.time()
         if not force and now - self.last_print < self.every_s:
             return
-        self.last_print = now
-        sps = self.sps(step)
+        sps = int((step - self.last_step) / max(now - self.last_print, 1e-9))
+        self.last_print, self.last_step = now, step
         eta = (self.total_steps - step) / max(sps, 1)
         ret = "-" if self.last_return is None else f"{self.last_return:.1f}"
         ev = "-" if self.last_eval is None else f"{self.last_eval:.1f}"

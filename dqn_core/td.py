@@ -27,7 +27,9 @@ def _bootstrap(
 
 
 @torch.no_grad()
-def td_target(reward: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor, gamma: float) -> torch.Tensor:
+def td_target(
+    reward: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor, gamma: float
+) -> torch.Tensor:
     """DQN target from the target network's next-state values ``(B, n_actions)``; returns ``(B,)``."""
     return _bootstrap(reward, terminated, next_q_target.max(dim=1).values, gamma)
 
@@ -47,7 +49,7 @@ def double_td_target(
 
 def dqn_loss(q_sa: torch.Tensor, target: torch.Tensor, kind: str = "mse") -> torch.Tensor:
     """Mean loss between Q(s, a) of the taken actions and the (detached) TD target."""
-    target = target.detach().to(q_sa.dtype)
+    q_sa, target = q_sa.float(), target.detach().float()  # float32 even under bf16 autocast
     if kind == "mse":
         return F.mse_loss(q_sa, target)
     if kind == "huber":

@@ -1,0 +1,146 @@
+"""Double DQN (van Hasselt et al. 2016): the online net picks the next action, the target net values it.
+
+    python algos/double_dqn_cartpole.py                       # CartPole-v1, CleanRL's settings
+    python algos/double_dqn_cartpole.py --env-id Acrobot-v1
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from dqn_core.buffers import ReplayBuffer
+from dqn_core.envs import make_classic_env
+from dqn_core.evaluation import greedy_action
+from dqn_core.experiment import Experiment
+from dqn_core.networks import QNetwork
+from dqn_core.run import parse_args, pick_device, seed_everything
+from dqn_core.schedules import linear_schedule
+from dqn_core.td import double_td_target, dqn_loss
+
+ALGO = Path(__file__).stem
+
+
+@dataclass
+class Args:
+    exp_name: str = ALGO
+    """name of this experiment (part of the run folder name)"""
+    seed: int = 1
+    """seed of python, numpy, torch and the env"""
+    torch_deterministic: bool = True
+    """make cudnn pick deterministic algorithms"""
+    device: str = "auto"
+    """auto, cpu, cuda or mps"""
+    output_dir: str = "runs"
+    """folder that holds one sub-folder per run"""
+    run_name: str | None = None
+    """name of the run folder (default: <env>__<exp>__<seed>__<time>)"""
+    env_id: str = "CartPole-v1"
+    """gymnasium id of a task with a Box observation and a Discrete action space"""
+    total_timesteps: int = 500_000
+    """environment steps to train for"""
+    learning_rate: float = 2.5e-4
+    """Adam learning rate"""
+    buffer_size: int = 10_000
+    """replay buffer capacity in transitions"""
+    gamma: float = 0.99
+    """discount factor"""
+    target_network_frequency: int = 500
+    """steps between copies of the online network into the target network"""
+    batch_size: int = 128
+    """transitions per gradient step"""
+    exploration_initial_eps: float = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: float = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: float = 0.5
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: int = 10_000
+    """steps of random-ish play before the first gradient step"""
+    train_frequency: int = 10
+    """env steps between gradient steps"""
+    loss: Literal["mse", "huber"] = "mse"
+    """TD loss: mean squared error or Huber (smooth L1)"""
+    bf16: bool = False
+    """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    eval_freq: int = 100_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: int = 10
+    """episodes per evaluation"""
+    eval_epsilon: float = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: int = 10_000
+    """step cap of one evaluation episode, so a stuck policy cannot hang the run"""
+    checkpoint_freq: int = 0
+    """write a resumable checkpoint every this many steps (0: never)"""
+    save_buffer: bool = False
+    """put the replay buffer into the checkpoints (exact resume; ~7 KB per Atari transition)"""
+    resume: str | None = None
+    """checkpoint to continue from; flags not given default to the values saved in it"""
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    device = pick_device(args.device)
+    seed_everything(args.seed, args.torch_deterministic)
+    rng = np.random.default_rng(args.seed)
+
+    env = make_classic_env(args.env_id, seed=args.seed)
+    eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000)
+    obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
+
+    q_network = QNetwork(obs_dim, n_actions).to(device)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)  # one kernel: ~7x faster
+    target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
+
+    rb = ReplayBuffer(args.buffer_size, (obs_dim,), device=device, seed=args.seed)
+
+    run = Experiment(args, ALGO, q_network, target_network, optimizer, rb, env, eval_env, rng, device)
+    obs, start_step = run.start()
+    for global_step in range(start_step, args.total_timesteps):
+        # act: epsilon-greedy on the online network
+        epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
+                                  args.exploration_fraction * args.total_timesteps, global_step)
+        if rng.random() < epsilon:
+            action = int(rng.integers(n_actions))
+        else:
+            action = greedy_action(q_network, obs, device)
+
+        # step and store; next_obs is the real last observation even when the episode was truncated
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, next_obs, action, reward, terminated, truncated)
+        run.log_episode(global_step, info)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+        # train: one TD step every train_frequency env steps
+        if global_step >= run.learning_starts:
+            if global_step % args.train_frequency == 0:
+                data = rb.sample(args.batch_size)
+                with torch.autocast(device.type, torch.bfloat16, enabled=args.bf16):
+                    with torch.no_grad():
+                        next_q_online = q_network(data.next_obs)
+                    next_q_target = target_network(data.next_obs)
+                    target = double_td_target(data.rewards, data.terminated, next_q_online, next_q_target, args.gamma)
+                    q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
+                    loss = dqn_loss(q_sa, target, args.loss)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                run.log_train(global_step, loss, q_sa)
+
+            # sync target: a hard copy every target_network_frequency steps
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+        # log, evaluate, checkpoint
+        run.after_step(global_step + 1, obs, epsilon)
+    run.finish()
+    env.close()
+    eval_env.close()

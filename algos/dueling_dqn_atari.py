@@ -1,0 +1,154 @@
+"""Dueling DQN (Wang et al. 2016): Q(s, a) = V(s) + A(s, a) - mean_a A(s, a), otherwise plain DQN.
+
+    python algos/dueling_dqn_atari.py --env-id PongNoFrameskip-v4 --total-timesteps 10000000 \
+        --buffer-size 10000 --learning-starts 100000 --exploration-fraction 0.1 \
+        --exploration-final-eps 0.01 --device auto
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from dqn_core.atari import make_atari_env
+from dqn_core.buffers import FrameReplayBuffer
+from dqn_core.evaluation import greedy_action
+from dqn_core.experiment import Experiment
+from dqn_core.networks import NatureCNN
+from dqn_core.run import parse_args, pick_device, seed_everything
+from dqn_core.schedules import linear_schedule
+from dqn_core.td import dqn_loss, td_target
+
+ALGO = Path(__file__).stem
+
+
+@dataclass
+class Args:
+    exp_name: str = ALGO
+    """name of this experiment (part of the run folder name)"""
+    seed: int = 1
+    """seed of python, numpy, torch and the env"""
+    torch_deterministic: bool = True
+    """make cudnn pick deterministic algorithms"""
+    device: str = "auto"
+    """auto, cpu, cuda or mps"""
+    output_dir: str = "runs"
+    """folder that holds one sub-folder per run"""
+    run_name: str | None = None
+    """name of the run folder (default: <env>__<exp>__<seed>__<time>)"""
+    env_id: str = "PongNoFrameskip-v4"
+    """Atari id, *NoFrameskip-v4 or ALE/*-v5 (list them: python scripts/list_envs.py)"""
+    frame_stack: int = 4
+    """frames per observation"""
+    total_timesteps: int = 10_000_000
+    """agent steps to train for (each is 4 emulator frames)"""
+    learning_rate: float = 1e-4
+    """Adam learning rate"""
+    buffer_size: int = 10_000
+    """replay buffer capacity in transitions (each frame is stored once: ~7 KB per transition)"""
+    gamma: float = 0.99
+    """discount factor"""
+    target_network_frequency: int = 1000
+    """steps between copies of the online network into the target network"""
+    batch_size: int = 32
+    """transitions per gradient step"""
+    exploration_initial_eps: float = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: float = 0.01
+    """epsilon after the exploration phase"""
+    exploration_fraction: float = 0.1
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: int = 100_000
+    """steps of random-ish play before the first gradient step"""
+    train_frequency: int = 4
+    """env steps between gradient steps"""
+    loss: Literal["mse", "huber"] = "huber"
+    """TD loss: Huber (smooth L1, as SB3) or mean squared error"""
+    bf16: bool = False
+    """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    max_grad_norm: float = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: int = 250_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: int = 5
+    """full games (all lives, unclipped score) per evaluation"""
+    eval_epsilon: float = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: int = 27_000
+    """step cap of one evaluation game, so a stuck policy cannot hang the run"""
+    checkpoint_freq: int = 500_000
+    """write a resumable checkpoint every this many steps (0: never)"""
+    save_buffer: bool = False
+    """put the replay buffer into the checkpoints (exact resume; ~7 KB per Atari transition)"""
+    resume: str | None = None
+    """checkpoint to continue from; flags not given default to the values saved in it"""
+    optimize_memory_usage: bool = True
+    """accepted for SB3-style command lines: this buffer always stores each frame once"""
+    swanlab: bool = False
+    """accepted for the seed's command lines (--no-swanlab); logging is TensorBoard only"""
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    device = pick_device(args.device)
+    seed_everything(args.seed, args.torch_deterministic)
+    rng = np.random.default_rng(args.seed)
+
+    env = make_atari_env(args.env_id, seed=args.seed, frame_stack=args.frame_stack)
+    eval_env = make_atari_env(args.env_id, seed=args.seed + 10_000, frame_stack=args.frame_stack)
+    n_actions = int(env.action_space.n)
+
+    q_network = NatureCNN(n_actions, in_channels=args.frame_stack, dueling=True).to(device)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)  # one kernel: ~7x faster
+    target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
+
+    rb = FrameReplayBuffer(args.buffer_size, stack=args.frame_stack, device=device, seed=args.seed)
+
+    run = Experiment(args, ALGO, q_network, target_network, optimizer, rb, env, eval_env, rng, device)
+    obs, start_step = run.start()
+    for global_step in range(start_step, args.total_timesteps):
+        # act: epsilon-greedy on the online network
+        epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
+                                  args.exploration_fraction * args.total_timesteps, global_step)
+        if rng.random() < epsilon:
+            action = int(rng.integers(n_actions))
+        else:
+            action = greedy_action(q_network, obs, device)
+
+        # step and store; a life loss is terminated=True, but only a game over carries info["episode"]
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, next_obs, action, reward, terminated, truncated)
+        run.log_episode(global_step, info)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+        # train: one TD step every train_frequency env steps
+        if global_step >= run.learning_starts:
+            if global_step % args.train_frequency == 0:
+                data = rb.sample(args.batch_size)
+                with torch.autocast(device.type, torch.bfloat16, enabled=args.bf16):
+                    target = td_target(data.rewards, data.terminated, target_network(data.next_obs), args.gamma)
+                    q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
+                    loss = dqn_loss(q_sa, target, args.loss)
+                optimizer.zero_grad()
+                loss.backward()
+                if args.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                optimizer.step()
+                run.log_train(global_step, loss, q_sa)
+
+            # sync target: a hard copy every target_network_frequency steps
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+        # log, evaluate, checkpoint
+        run.after_step(global_step + 1, obs, epsilon)
+    run.finish()
+    env.close()
+    eval_env.close()

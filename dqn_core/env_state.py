@@ -1,0 +1,88 @@
+"""Snapshot and restore the exact state of a (wrapped) gymnasium env, for exact resume.
+
+``env_state(env)`` returns nested dicts of numpy arrays and plain values; ``restore_env_state(env,
+state)`` puts them back into an env built the same way. Captured:
+
+- every wrapper's plain attributes (numbers, bools, strings, None, numpy arrays): the frame stack,
+  life counter, episode return, time-limit step count, ... of this project's and gymnasium's wrappers;
+- the base env's random generator (``np_random``: no-op counts, CartPole's reset noise);
+- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for other envs, the base
+  env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
+
+``restorable(env)`` is True only for those two families: other envs (Box2D's LunarLander keeps its
+physics outside Python attributes) are not captured, and a resumed run starts a new episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+_PLAIN = (bool, int, float, str, type(None))
+
+
+def _plain_attributes(obj: Any) -> dict[str, Any]:
+    state = {}
+    for name, value in vars(obj).items():
+        if isinstance(value, np.ndarray):
+            state[name] = value.copy()
+        elif isinstance(value, np.generic):
+            state[name] = value.item()
+        elif isinstance(value, _PLAIN):
+            state[name] = value
+    return state
+
+
+def _set_attributes(obj: Any, state: dict[str, Any]) -> None:
+    for name, value in state.items():
+        current = getattr(obj, name, None)
+        if isinstance(current, np.ndarray) and current.shape == np.shape(value):
+            current[...] = np.asarray(value)  # keep preallocated buffers (and their views) in place
+        elif isinstance(value, np.ndarray) or hasattr(value, "numpy"):
+            setattr(obj, name, np.array(value))
+        else:
+            setattr(obj, name, value)
+
+
+def _layers(env: gym.Env) -> list[gym.Env]:
+    layers = [env]
+    while isinstance(layers[-1], gym.Wrapper):
+        layers.append(layers[-1].env)
+    return layers
+
+
+def restorable(env: gym.Env) -> bool:
+    """True for Atari and gymnasium's classic-control envs, whose whole state we can capture."""
+    base = env.unwrapped
+    return hasattr(base, "ale") or type(base).__module__.startswith("gymnasium.envs.classic_control")
+
+
+def env_state(env: gym.Env) -> dict[str, Any]:
+    *wrappers, base = _layers(env)
+    state: dict[str, Any] = {
+        "wrappers": [_plain_attributes(w) for w in wrappers],
+        "np_random": base.np_random.bit_generator.state,
+    }
+    if hasattr(base, "ale"):
+        emulator = base.ale.cloneState(include_rng=True).serialize()
+        state["ale"] = np.frombuffer(emulator, dtype=np.uint8).copy()
+    else:
+        state["base"] = _plain_attributes(base)
+    return state
+
+
+def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
+    *wrappers, base = _layers(env)
+    if len(wrappers) != len(state["wrappers"]):
+        raise ValueError("env state was saved from a differently wrapped env")
+    for wrapper, attributes in zip(wrappers, state["wrappers"], strict=True):
+        _set_attributes(wrapper, attributes)
+    base.np_random.bit_generator.state = state["np_random"]
+    if "ale" in state:
+        import ale_py
+
+        base.ale.restoreState(ale_py.ALEState(np.asarray(state["ale"], dtype=np.uint8).tobytes()))
+    else:
+        _set_attributes(base, state["base"])

@@ -1,0 +1,65 @@
+"""Plot evaluation curves (mean return with a +-std band against training steps) of one or more runs.
+
+    python scripts/plot_curves.py runs/PongNoFrameskip-v4__dqn_atari__1__* --output pong.png
+
+Each RUN_DIR must hold the ``eval.csv`` the training files write. Needs matplotlib
+(``pip install -e ".[plot]"``).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from dqn_core.errors import UsageError
+from dqn_core.run import parse_args
+
+
+@dataclass
+class Args:
+    run_dirs: tyro.conf.Positional[list[str]]
+    """run folders, each with an eval.csv"""
+    output: str = "curves.png"
+    """image to write (.png, .svg, .pdf)"""
+    title: str = ""
+    """figure title"""
+
+
+def read_eval_csv(run_dir: str) -> tuple[list[float], list[float], list[float]]:
+    path = Path(run_dir) / "eval.csv"
+    if not path.is_file():
+        raise UsageError(f"{path} does not exist; pass run folders written with --eval-freq > 0")
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise UsageError(f"{path} has no evaluations yet")
+    return ([float(r["step"]) for r in rows], [float(r["mean_return"]) for r in rows],
+            [float(r["std_return"]) for r in rows])
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    curves = {Path(d).name: read_eval_csv(d) for d in args.run_dirs}
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise UsageError('plotting needs matplotlib: pip install -e ".[plot]"') from None
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for name, (steps, mean, std) in curves.items():
+        line, = ax.plot(steps, mean, marker="o", label=name)
+        ax.fill_between(steps, [m - s for m, s in zip(mean, std, strict=True)],
+                        [m + s for m, s in zip(mean, std, strict=True)], color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("training steps")
+    ax.set_ylabel("mean eval return (+- std)")
+    ax.set_title(args.title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.output, dpi=120)
+    print(f"wrote {args.output} ({len(curves)} run(s))")

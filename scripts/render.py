@@ -1,0 +1,115 @@
+"""Play full games with a trained model and write what the screen showed to a GIF or MP4.
+
+    python scripts/render.py --env-id PongNoFrameskip-v4 \
+        --model runs/<run>/checkpoints/dqn_atari_500000_steps.pt --output pong-500k.gif \
+        --max-steps 1800 --render-every 6 --fps 20 --scale 2
+
+It renders the emulator's RGB screen (not the 84x84 network input), one frame every
+``--render-every`` agent steps, and prints each game's raw return. ``--model`` takes a model file
+(``final_model.pt``, ``best_model/best_model.pt``) or a training checkpoint. Classic-control tasks
+render too (``pip install pygame``); MP4 needs ``pip install imageio-ffmpeg``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+
+from dqn_core.atari import make_atari_env
+from dqn_core.envs import make_classic_env
+from dqn_core.errors import UsageError
+from dqn_core.evaluation import episode_stats, greedy_action
+from dqn_core.experiment import load_model
+from dqn_core.run import parse_args, pick_device
+
+
+@dataclass
+class Args:
+    model: str
+    """model file or checkpoint to play"""
+    output: str = "replay.gif"
+    """where to write the replay: .gif or .mp4"""
+    env_id: str | None = None
+    """env to play (default: the one the model was trained on)"""
+    max_steps: int = 1800
+    """agent steps to play in all (games are restarted until this is reached, or --games)"""
+    games: int = 1
+    """stop after this many finished games"""
+    render_every: int = 6
+    """keep one screen every this many agent steps"""
+    fps: int = 20
+    """frames per second of the replay"""
+    scale: int = 2
+    """integer upscaling of the screen"""
+    epsilon: float = 0.0
+    """probability of a random action (0: greedy)"""
+    seed: int = 0
+    """seed of the env and the random actions"""
+    device: str = "cpu"
+    """auto, cpu, cuda or mps"""
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    suffix = Path(args.output).suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise UsageError(f"--output must end in .gif or .mp4, got {args.output!r}")
+    if args.render_every < 1 or args.max_steps < 1 or args.scale < 1 or args.fps < 1 or args.games < 1:
+        raise UsageError("--render-every, --max-steps, --scale, --fps and --games must be >= 1")
+    device = pick_device(args.device)
+    q_network, saved = load_model(args.model, device)
+    network = saved["network"]
+    env_id = args.env_id or saved["env_id"]
+    if "in_channels" in network:
+        env = make_atari_env(env_id, seed=args.seed, frame_stack=network["in_channels"], render_mode="rgb_array")
+    else:
+        env = make_classic_env(env_id, seed=args.seed, render_mode="rgb_array")
+    n_actions = int(env.action_space.n)
+    obs_shape = env.observation_space.shape
+    expected = (network["in_channels"], 84, 84) if "in_channels" in network else (network["obs_dim"],)
+    if network["n_actions"] != n_actions or tuple(obs_shape) != expected:
+        raise UsageError(f"{args.model} was trained for {network['n_actions']} actions and observations "
+                         f"{expected}; {env_id} has {n_actions} and {tuple(obs_shape)}")
+
+    rng = np.random.default_rng(args.seed)
+    frames, returns = [], []
+    obs, _ = env.reset(seed=args.seed)
+    for step in range(args.max_steps):
+        if step % args.render_every == 0:
+            try:
+                screen = env.render()
+            except gym.error.DependencyNotInstalled:  # gymnasium's classic-control renderer
+                raise UsageError(f"rendering {env_id} needs pygame: pip install pygame") from None
+            frames.append(cv2.resize(screen, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST))
+        if rng.random() < args.epsilon:
+            action = int(rng.integers(n_actions))
+        else:
+            action = greedy_action(q_network, obs, device)
+        obs, _, terminated, truncated, info = env.step(action)
+        if "episode" in info:
+            returns.append(info["episode"]["r"])
+            print(f"game {len(returns)}: return {info['episode']['r']:+.1f}, {info['episode']['l']} frames")
+            if len(returns) >= args.games:
+                break
+        if terminated or truncated:
+            obs, _ = env.reset()
+    if len(returns) < args.games:
+        so_far = episode_stats(env).episode_return
+        print(f"stopped by --max-steps {args.max_steps} in the middle of a game (return so far {so_far:+.1f})")
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        if suffix == ".gif":
+            imageio.mimsave(args.output, frames, duration=1000 / args.fps, loop=0)
+        else:
+            imageio.mimsave(args.output, frames, fps=args.fps)
+    except (ImportError, ValueError, RuntimeError) as err:
+        if suffix == ".mp4":
+            raise UsageError(f"writing MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg ({err})") from None
+        raise
+    print(f"wrote {len(frames)} frames to {args.output} ({Path(args.output).stat().st_size / 1e6:.2f} MB)")
+    env.close()
