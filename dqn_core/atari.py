@@ -66,6 +66,8 @@ from gymnasium import spaces
 
 from dqn_core.errors import UsageError
 
+ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no version banner on every env
+
 __all__ = [
     "ClipRewardEnv",
     "EpisodeStats",
@@ -156,7 +158,7 @@ class MaxAndSkipEnv(gym.Wrapper):
                 break
         if frames_seen == 1:  # slot 1 is stale (or never written)
             return self._frames[0].copy(), total_reward, terminated, truncated, info
-        return self._frames.max(axis=0), total_reward, terminated, truncated, info
+        return np.maximum(self._frames[0], self._frames[1]), total_reward, terminated, truncated, info
 
 
 class EpisodicLifeEnv(gym.Wrapper):

@@ -59,6 +59,17 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     return path
 
 
+def _reason(err: Exception) -> str:
+    """The informative part of torch.load's error, without its advice to turn weights_only off."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    unpickler = [line for line in lines if "WeightsUnpickler error" in line]
+    if unpickler:
+        return unpickler[0].split("WeightsUnpickler error:", 1)[1].strip().rstrip(".")
+    if lines and "weights_only" not in lines[0]:
+        return lines[0]
+    return type(err).__name__
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
@@ -66,8 +77,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # truncated zip, bad magic, disallowed pickle global, ...
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"checkpoint {path} is unreadable (truncated or corrupt?): {first}") from None
+        raise CheckpointError(f"checkpoint {path} is unreadable (truncated, corrupt, or not a checkpoint): "
+                              f"{_reason(err)}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"checkpoint {path} does not hold a dict of state")
     return state

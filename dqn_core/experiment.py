@@ -105,22 +105,29 @@ class Experiment:
         self.args, self.algo = args, algo
         self.q_network, self.target_network, self.optimizer = q_network, target_network, optimizer
         self.buffer, self.env, self.eval_env, self.rng, self.device = buffer, env, eval_env, rng, device
-        safe_env = args.env_id.replace("/", "-")
-        self.run_dir = make_run_dir(args, f"{safe_env}__{args.exp_name}__{args.seed}__{int(time.time())}")
         self.learning_starts = args.learning_starts
         self.episodes = 0
         self.eval_history: list[dict[str, float]] = []
         self.best_mean = -math.inf
         self.obs: np.ndarray | None = None
         self.epsilon = 1.0
+        self.started: tuple[int, float] = (0, time.time())  # (step, time) when this process began its loop
+        self.learning_since: tuple[int, float] | None = None  # ... and when it first trained
         self.log: RunLogger
+        self.run_dir: Path
 
     # -- start / resume -------------------------------------------------------------------------
+    def _make_run_dir(self) -> None:
+        a = self.args
+        self.run_dir = make_run_dir(a, f"{a.env_id.replace('/', '-')}__{a.exp_name}__{a.seed}__{int(time.time())}")
+
     def start(self) -> tuple[np.ndarray, int]:
         if self.args.resume:
             return self._resume(self.args.resume)
+        self._make_run_dir()
         self.log = RunLogger(self.run_dir, self.args.total_timesteps)
         obs, _ = self.env.reset(seed=self.args.seed)
+        self.started = (0, time.time())
         return obs, 0
 
     def _resume(self, path: str) -> tuple[np.ndarray, int]:
@@ -128,6 +135,7 @@ class Experiment:
         check_compatible(saved, path, self.algo, self.args.env_id, self.q_network.config)
         if saved.get("nonfinite"):
             raise UsageError(f"{path} was saved after the loss became non-finite; resume an earlier checkpoint")
+        self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
         self.q_network.load_state_dict(saved["q_network"])
         self.target_network.load_state_dict(saved["target_network"])
         self.optimizer.load_state_dict(saved["optimizer"])
@@ -155,6 +163,7 @@ class Experiment:
         else:
             obs, _ = self.env.reset(seed=self.args.seed + step)
         self.log.message(f"resumed from {path} at step {step}")
+        self.started = (step, time.time())
         return obs, step
 
     # -- during the loop ------------------------------------------------------------------------
@@ -164,6 +173,8 @@ class Experiment:
             self.log.episode(step, info["episode"]["r"], info["episode"]["l"])
 
     def log_train(self, step: int, loss: torch.Tensor, q_sa: torch.Tensor) -> None:
+        if self.learning_since is None:
+            self.learning_since = (step, time.time())
         if step % 100 != 0:
             return
         loss_value, q_value = loss.item(), q_sa.mean().item()
@@ -259,14 +270,25 @@ class Experiment:
         for row in self.eval_history:
             self._append_eval_csv(row)
 
+    def _report_speed(self, step: int) -> None:
+        now = time.time()
+        line = f"trained {step - self.started[0]} steps in {now - self.started[1]:.1f} s"
+        line += f" ({(step - self.started[0]) / max(now - self.started[1], 1e-9):.0f} sps"
+        if self.learning_since is not None:
+            first, since = self.learning_since
+            line += f"; {(step - first) / max(now - since, 1e-9):.0f} sps while learning"
+        self.log.message(line + ")")
+
     def finish(self) -> None:
         """Evaluate at the last step (unless that just happened) and save the final model."""
         step = self.args.total_timesteps
         self.log.progress(step, self.epsilon, force=True)
+        self._report_speed(step)
         if not self.eval_history or self.eval_history[-1]["step"] != step:
             self.evaluate(step)
         last = self.eval_history[-1]
         save_checkpoint(self.run_dir / "final_model.pt", self._model_payload(step))
-        self.log.message(f"eval over {last['episodes']} episodes: {last['mean_return']:.2f} +- {last['std_return']:.2f}")
+        mean, std = last["mean_return"], last["std_return"]
+        self.log.message(f"eval over {last['episodes']} episodes: {mean:.2f} +- {std:.2f}")
         self.log.message(f"run folder: {self.run_dir} (final_model.pt, eval.csv, tb/)")
         self.log.close()

@@ -72,6 +72,9 @@ def check_args(args: Any) -> None:
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
+    if "learning_starts" in a and "batch_size" in a:
+        need(a["learning_starts"] >= a["batch_size"], f"--learning-starts {a['learning_starts']} is smaller than "
+             f"--batch-size {a['batch_size']}: the first update needs a full batch in the buffer")
     if "learning_starts" in a and "total_timesteps" in a:
         need(a["learning_starts"] < a["total_timesteps"],
              f"--learning-starts {a['learning_starts']} leaves no training in --total-timesteps {a['total_timesteps']}")

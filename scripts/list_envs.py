@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import tyro
 
@@ -17,7 +18,7 @@ from dqn_core.atari import list_atari_env_ids
 class Args:
     grep: str = ""
     """only print ids that contain this text (case-insensitive)"""
-    family: str = "all"
+    family: Literal["all", "v4", "v5"] = "all"
     """all, v4 (the *NoFrameskip-v4 ids) or v5 (the ALE/*-v5 ids)"""
 
 

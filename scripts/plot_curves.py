@@ -42,6 +42,10 @@ def read_eval_csv(run_dir: str) -> tuple[list[float], list[float], list[float]]:
 
 if __name__ == "__main__":
     args = parse_args(Args)
+    if not args.run_dirs:
+        raise UsageError("give at least one run folder (with an eval.csv) to plot")
+    if Path(args.output).suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise UsageError(f"--output must end in .png, .svg or .pdf, got {args.output!r}")
     curves = {Path(d).name: read_eval_csv(d) for d in args.run_dirs}
     try:
         import matplotlib
@@ -61,5 +65,6 @@ if __name__ == "__main__":
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.output, dpi=120)
     print(f"wrote {args.output} ({len(curves)} run(s))")

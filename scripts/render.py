@@ -65,10 +65,14 @@ if __name__ == "__main__":
     q_network, saved = load_model(args.model, device)
     network = saved["network"]
     env_id = args.env_id or saved["env_id"]
-    if "in_channels" in network:
-        env = make_atari_env(env_id, seed=args.seed, frame_stack=network["in_channels"], render_mode="rgb_array")
-    else:
-        env = make_classic_env(env_id, seed=args.seed, render_mode="rgb_array")
+    try:
+        if "in_channels" in network:
+            env = make_atari_env(env_id, seed=args.seed, frame_stack=network["in_channels"], render_mode="rgb_array")
+        else:
+            env = make_classic_env(env_id, seed=args.seed, render_mode="rgb_array")
+    except UsageError as err:
+        kind = "Atari CNN" if "in_channels" in network else "MLP for vector observations"
+        raise UsageError(f"{args.model} holds an {kind} and cannot play {env_id}: {err}") from None
     n_actions = int(env.action_space.n)
     obs_shape = env.observation_space.shape
     expected = (network["in_channels"], 84, 84) if "in_channels" in network else (network["obs_dim"],)

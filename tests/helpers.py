@@ -1,0 +1,25 @@
+"""Running the training files and scripts as a user would: in a subprocess, from the repo root."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Tiny settings: every phase of the loop (random play, training, target sync, eval, checkpoint)
+# happens within a few hundred steps.
+CLASSIC_TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
+                "--train-frequency", "2", "--target-network-frequency", "100", "--eval-freq", "300",
+                "--eval-episodes", "2", "--checkpoint-freq", "300"]
+ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-size", "200", "--batch-size", "8",
+              "--target-network-frequency", "50", "--eval-freq", "120", "--eval-episodes", "1",
+              "--eval-max-steps", "30", "--checkpoint-freq", "120"]
+
+
+def run(script: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), DQN_PROGRESS_SECONDS="0.5")
+    return subprocess.run([sys.executable, script, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
