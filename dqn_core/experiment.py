@@ -180,10 +180,12 @@ class Experiment:
         loss_value, q_value = loss.item(), q_sa.mean().item()
         if not (math.isfinite(loss_value) and math.isfinite(q_value)):
             path = self._checkpoint(step, nonfinite=True)
+            fixes = "a lower --learning-rate, --loss huber"
+            if "max_grad_norm" in vars(self.args):
+                fixes += ", --max-grad-norm 10"
             raise TrainingDiverged(
-                f"non-finite TD loss ({loss_value}) or mean Q ({q_value}) at step {step}; likely cause: a "
-                f"learning rate too high or unclipped rewards (try a lower --learning-rate, --loss huber, "
-                f"--max-grad-norm 10); state saved to {path}"
+                f"non-finite TD loss ({loss_value}) or mean Q ({q_value}) at step {step}; likely cause: a learning "
+                f"rate too high or unclipped rewards (try {fixes}); state saved to {path}"
             )
         self.log.scalar("losses/td_loss", loss_value, step)
         self.log.scalar("losses/q_values", q_value, step)

@@ -1,63 +1,144 @@
 """Bad input and faults give one clear line, never a traceback.
 
-Every training file in algos/ and every script in scripts/ is run as a user would run it (a real
-subprocess from the repository root) with one bad setting at a time. Each must exit with code 2 and
-print exactly one stderr line, ``error: ...``, that names the flag or the fix. Settings no run can
-use are refused before any env, network or run folder is made, so the ``--output-dir`` each
-training file gets stays empty.
+Every training file in algos/ and every script in scripts/ refuses each bad setting with
+``dqn_core.errors.UsageError`` or ``CheckpointError``: one line that names the flag or the fix,
+which the hook ``parse_args`` installs prints as ``error: ...`` on stderr before exiting with code
+2. Settings no run can use are refused before any env, network or run folder is made.
 
-Speed: a subprocess costs ~1.5 s (mostly ``import torch``), and there are 90. The 69 flag tests
-need no fixture: the autouse ``prefetched`` queues their subprocesses when the module starts and
-runs them two at a time while the other tests run theirs; the flag tests come last and read the
-results. One short training run, shared by the module, makes the checkpoint and model files.
+Speed: a subprocess costs ~2 s of CPU, nearly all of it ``import torch``; on a busy 2-core machine
+that is 3-4 s each. So every (file, case) pair is checked in this process, and a few cases run as
+a user would run them:
+
+- In-process, the flag matrix: each training file's own ``Args`` (imported: the files guard their
+  loop with ``if __name__ == "__main__":`` and the block starts with ``args = parse_args(Args)``,
+  which ``test_algo_parses_args_first`` checks) through ``parse_args``. The env-id matrix: the env
+  constructor each file calls. The faults found later (an unwritable ``--output-dir``, a checkpoint
+  that does not fit, the scripts' input checks): the file's ``__main__`` block run with
+  ``runpy``, from an empty working directory that must stay empty.
+- End to end, real subprocesses from the repository root (``E2E`` jobs): one flag case and one
+  env-id case per family (classic, Atari), an unwritable ``--output-dir`` after the ALE has loaded a
+  game, the checkpoint faults, and each script. Each must exit with code 2 and print exactly one
+  stderr line, ``error: ...`` (no ALE banner, no warning), and leave its ``--output-dir`` empty.
+  The autouse ``background`` fixture starts them when the module starts, ``WORKERS`` at a time,
+  while the in-process tests run; the tests that read them come last.
+
+One tiny training run (a subprocess, shared by the module) makes the checkpoint and model files.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import os
+import importlib.util
 import random
+import runpy
 import subprocess
 import sys
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 import torch
 
+import tests.fake_envs  # noqa: F401  (registers MultiDiscreteToy-v0 for the in-process env checks)
+from dqn_core.atari import make_atari_env
+from dqn_core.envs import make_classic_env
+from dqn_core.errors import CheckpointError, UsageError
+from dqn_core.run import parse_args
+from tests.helpers import run
+
 ROOT = Path(__file__).resolve().parents[1]
 CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole"]
 ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari"]
+ENV_MAKER = {**{algo: make_classic_env for algo in CLASSIC}, **{algo: make_atari_env for algo in ATARI}}
 TOY_ENV = "tests.fake_envs:MultiDiscreteToy-v0"  # gym.make imports tests/fake_envs.py, which registers it
 WORKERS = 2  # subprocesses at once: the suite may share a busy machine
+TORCH_ADVICE = ("weights_only set to False", "arbitrary code execution", "will likely succeed")
 
 
-def run(script: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
-    return subprocess.run([sys.executable, script, *args], cwd=ROOT, env=dict(os.environ, PYTHONPATH=path),
-                          capture_output=True, text=True, timeout=timeout)
+# -- the cases ---------------------------------------------------------------------------------------------------------
+
+# case -> (extra args, texts the error line must contain)
+FLAGS = {
+    "batch-gt-buffer": (["--batch-size", "64", "--buffer-size", "32"], ["--batch-size"]),
+    "learning-starts-ge-total": (["--learning-starts", "100", "--total-timesteps", "100", "--batch-size", "32"],
+                                 ["--learning-starts"]),
+    # the first sample() would need more transitions than are stored
+    "learning-starts-below-batch": (["--learning-starts", "10", "--batch-size", "32", "--buffer-size", "100",
+                                     "--total-timesteps", "50"], ["--learning-starts"]),
+    "gamma": (["--gamma", "1.5"], ["--gamma"]),
+    "eval-freq": (["--eval-freq", "-5"], ["--eval-freq"]),
+    "checkpoint-freq": (["--checkpoint-freq", "-1"], ["--checkpoint-freq"]),
+    "eval-episodes": (["--eval-episodes", "0"], ["--eval-episodes"]),
+    "frame-stack": (["--frame-stack", "0"], ["--frame-stack"]),
+    "swanlab": (["--swanlab"], ["--swanlab"]),
+    "no-optimize-memory-usage": (["--no-optimize-memory-usage"], ["--no-optimize-memory-usage"]),
+}
+ATARI_FLAGS = {"frame-stack", "swanlab", "no-optimize-memory-usage"}  # flags only the Atari files have
+FLAG_PAIRS = [(algo, case) for algo in CLASSIC + ATARI for case in FLAGS if algo in ATARI or case not in ATARI_FLAGS]
+
+# family -> case -> (env id, texts the error line must contain)
+ENVS = {
+    "classic": {
+        "env-typo": ("CartPol-v1", ["unknown env id", "did you mean CartPole-v1"]),
+        "box-actions": ("Pendulum-v1", ["DQN needs a Discrete action space; Pendulum-v1 has Box("]),
+        "multidiscrete-actions": (TOY_ENV, ["DQN needs a Discrete action space", "MultiDiscrete"]),
+        "atari-pixels": ("ALE/Pong-v5", ["image observations", "use algos/dqn_atari.py"]),
+    },
+    "atari": {
+        "env-typo": ("Pongg-v4", ["did you mean PongNoFrameskip-v4", "python scripts/list_envs.py"]),
+        "not-atari": ("CartPole-v1", ["not an Atari game; use algos/dqn_cartpole.py"]),
+    },
+}
 
 
-def error_line(result: subprocess.CompletedProcess, alone: bool = True) -> str:
-    """The one ``error: ...`` line of a run that must have refused its input with exit code 2.
+def family(algo: str) -> str:
+    return "atari" if algo in ATARI else "classic"
 
-    ``alone=False`` allows other stderr lines before it: the ALE prints a banner on stderr when a
-    game is loaded, so an error found after an Atari env was made comes after two banner lines.
-    """
+
+ENV_PAIRS = [(algo, case) for algo in CLASSIC + ATARI for case in ENVS[family(algo)]]
+
+# --resume of the shared CartPole checkpoint where it does not fit:
+# case -> (file, extra args, texts the error line must contain, whether --output-dir is given)
+INCOMPATIBLE = {
+    "other-env": ("dqn_cartpole", ["--env-id", "Acrobot-v1"],
+                  ["4-dim observations with 2 actions", "Acrobot-v1", "6-dim observations with 3 actions"], True),
+    "other-env-no-output-dir": ("dqn_cartpole", ["--env-id", "Acrobot-v1"], ["Acrobot-v1"], False),
+    "dueling": ("dueling_dqn_cartpole", [], ["algos/dqn_cartpole.py"], False),
+    "double": ("double_dqn_cartpole", [], ["algos/dqn_cartpole.py"], True),
+}
+# Without --output-dir a resumed run writes where the checkpoint's run is: into the original run folder.
+
+
+# -- helpers -----------------------------------------------------------------------------------------------------------
+
+def error_line(result: subprocess.CompletedProcess) -> str:
+    """The one stderr line, ``error: ...``, of a run that must have refused its input with exit code 2."""
     shown = f"exit code {result.returncode}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
     assert "Traceback" not in result.stderr + result.stdout, shown
     assert result.returncode == 2, shown
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    errors = [line for line in lines if line.startswith("error: ")]
-    assert len(errors) == 1 and lines[-1] == errors[0], shown
-    if alone:
-        assert lines == errors, shown
-    return errors[0]
+    assert len(lines) == 1 and lines[0].startswith("error: "), shown
+    return lines[0]
+
+
+def one_line(error: BaseException) -> str:
+    message = str(error)
+    assert message and "\n" not in message, repr(message)
+    return message
 
 
 def assert_mentions(line: str, *texts: str) -> None:
     for text in texts:
         assert text in line, f"{text!r} not in {line!r}"
+
+
+def assert_no_torch_advice(line: str) -> None:
+    line = line.replace("`", "")  # torch writes `weights_only` set to `False`
+    for advice in TORCH_ADVICE:
+        assert advice not in line, line
 
 
 def assert_empty_or_absent(folder: Path) -> None:
@@ -69,59 +150,50 @@ def digests(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-# -- the cases: (id, extra args, texts the error line must contain) --------------------------------------------------
-
-EVERY_ALGO = [
-    ("batch-gt-buffer", ["--batch-size", "64", "--buffer-size", "32"], ["--batch-size"]),
-    ("learning-starts-ge-total", ["--learning-starts", "100", "--total-timesteps", "100"], ["--learning-starts"]),
-    ("gamma", ["--gamma", "1.5"], ["--gamma"]),
-    ("eval-freq", ["--eval-freq", "-5"], ["--eval-freq"]),
-    ("checkpoint-freq", ["--checkpoint-freq", "-1"], ["--checkpoint-freq"]),
-    ("eval-episodes", ["--eval-episodes", "0"], ["--eval-episodes"]),
-]
-CLASSIC_ONLY = [
-    ("env-typo", ["--env-id", "CartPol-v1"], ["unknown env id", "did you mean CartPole-v1"]),
-    ("box-actions", ["--env-id", "Pendulum-v1"], ["DQN needs a Discrete action space; Pendulum-v1 has Box("]),
-    ("multidiscrete-actions", ["--env-id", TOY_ENV], ["DQN needs a Discrete action space", "MultiDiscrete"]),
-    ("atari-pixels", ["--env-id", "ALE/Pong-v5"], ["image observations", "use algos/dqn_atari.py"]),
-]
-ATARI_ONLY = [
-    ("env-typo", ["--env-id", "Pongg-v4"], ["did you mean PongNoFrameskip-v4", "python scripts/list_envs.py"]),
-    ("frame-stack", ["--frame-stack", "0"], ["--frame-stack"]),
-    ("not-atari", ["--env-id", "CartPole-v1"], ["not an Atari game; use algos/dqn_cartpole.py"]),
-    ("swanlab", ["--swanlab"], ["--swanlab"]),
-    ("no-optimize-memory-usage", ["--no-optimize-memory-usage"], ["--no-optimize-memory-usage"]),
-]
-# Errors found once the env is made, after the ALE may have printed its banner.
-AFTER_ENV = {"atari-pixels"}
-
-ALGO_CASES = [
-    pytest.param(algo, args, texts, case, id=f"{algo}-{case}")
-    for algos, cases in ((CLASSIC, EVERY_ALGO + CLASSIC_ONLY), (ATARI, EVERY_ALGO + ATARI_ONLY))
-    for algo in algos
-    for case, args, texts in cases
-]
+@functools.cache
+def algo_module(algo: str) -> ModuleType:
+    """algos/<algo>.py imported under the name ``algos_<algo>``; its training loop does not run."""
+    spec = importlib.util.spec_from_file_location(f"algos_{algo}", ROOT / "algos" / f"{algo}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # tyro reads the field types and docstrings through the module
+    spec.loader.exec_module(module)
+    return module
 
 
-# -- fixtures ----------------------------------------------------------------------------------------------------------
+@pytest.fixture
+def main(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Callable[..., None]:
+    """``main(script, *args)`` runs the script's ``__main__`` block here, as ``python script args`` would, from
+    ``tmp_path / "cwd"`` (which the test can check stays empty); its errors propagate instead of exiting."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
 
-class Prefetch:
-    """Subprocesses started ahead of the tests that read them, ``WORKERS`` at a time, in test order."""
+    def run_main(script: str, *args: str) -> None:
+        monkeypatch.setattr(sys, "argv", [script, *args])
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    return run_main
 
-    def __init__(self, base: Path):
-        self.base = base
-        self.pool = ThreadPoolExecutor(max_workers=WORKERS)
-        self.jobs: dict[str, Future] = {}
 
-    def folder(self, test_id: str) -> Path:
-        """The --output-dir of one test (test ids hold '[', ']' and '/', fine in a path but not nice)."""
-        return self.base / test_id.replace("/", "_").replace("[", "_").replace("]", "")
+def refusal(main: Callable[..., None], script: str, *args: str) -> str:
+    """The one-line message of the UsageError or CheckpointError the script stops with."""
+    with pytest.raises((UsageError, CheckpointError)) as refused:
+        main(script, *args)
+    return one_line(refused.value)
 
-    def submit(self, test_id: str, script: str, *args: str) -> None:
-        self.jobs[test_id] = self.pool.submit(run, script, *args)
 
-    def result(self, test_id: str) -> subprocess.CompletedProcess:
-        return self.jobs[test_id].result()
+# -- subprocesses, run in the background ------------------------------------------------------------------------------
+
+# job -> (needs the shared run, build); build(job folder, shared run getter) -> [script, *args]; it may write files
+Build = Callable[[Path, Callable[[], dict]], list[str]]
+JOBS: dict[str, tuple[bool, Build]] = {}
+
+
+def job(key: str, needs_run: bool = False) -> Callable[[Build], Build]:
+    def register(build: Build) -> Build:
+        JOBS[key] = (needs_run, build)
+        return build
+    return register
 
 
 def unwritable(folder: Path) -> Path:
@@ -131,207 +203,297 @@ def unwritable(folder: Path) -> Path:
     return folder / "a-file" / "sub"
 
 
+# The end-to-end runs: (file, flag case) and (file, env case), one of each per family.
+E2E_FLAGS = [("dueling_dqn_cartpole", "learning-starts-below-batch"), ("dqn_atari", "frame-stack")]
+E2E_ENVS = [("double_dqn_cartpole", "atari-pixels"), ("double_dqn_atari", "env-typo")]
+E2E_UNWRITABLE = "dueling_dqn_atari"  # the run folder is made after the envs: the ALE has loaded a game
+
+for _algo, _case in E2E_FLAGS:
+    job(f"{_algo}-{_case}")(lambda d, _, a=_algo, c=_case: [f"algos/{a}.py", *FLAGS[c][0], "--output-dir", f"{d}/out"])
+for _algo, _case in E2E_ENVS:
+    job(f"{_algo}-{_case}")(lambda d, _, a=_algo, c=_case: [f"algos/{a}.py", "--env-id", ENVS[family(a)][c][0],
+                                                             "--output-dir", f"{d}/out"])
+job(f"unwritable-{E2E_UNWRITABLE}")(lambda d, _: [f"algos/{E2E_UNWRITABLE}.py", "--buffer-size", "64", "--batch-size",
+                                                  "32", "--output-dir", str(unwritable(d))])
+
+
+@job("resume-random-bytes")
+def _(folder: Path, _) -> list[str]:
+    (folder / "random-bytes.pt").write_bytes(random.Random(0).randbytes(4096))
+    return ["algos/dqn_cartpole.py", "--resume", str(folder / "random-bytes.pt"), "--output-dir", f"{folder}/out"]
+
+
+# No --output-dir: a resume that went on would write into the original run folder.
+job("resume-other-env", needs_run=True)(
+    lambda d, shared: ["algos/dqn_cartpole.py", "--resume", str(shared()["checkpoint"]), "--env-id", "Acrobot-v1"])
+job("render-missing-model")(lambda d, _: ["scripts/render.py", "--model", f"{d}/nope.pt", "--output", f"{d}/a.gif"])
+job("plot-no-run-folders")(lambda d, _: ["scripts/plot_curves.py", "--output", f"{d}/c.png"])
+job("list-envs-no-match")(lambda d, _: ["scripts/list_envs.py", "--grep", "zzzz"])
+job("list-envs-unknown-family")(lambda d, _: ["scripts/list_envs.py", "--family", "v6"])
+
+# The cheapest real run: a checkpoint at step 20, a final model at 40, an eval.csv (one evaluation, at the end).
+SHARED_RUN = ["--total-timesteps", "40", "--learning-starts", "16", "--buffer-size", "32", "--batch-size", "16",
+              "--train-frequency", "4", "--eval-freq", "0", "--eval-episodes", "1", "--eval-max-steps", "20",
+              "--checkpoint-freq", "20"]
+
+
+def train(out: Path) -> dict:
+    result = run("algos/dqn_cartpole.py", *SHARED_RUN, "--output-dir", str(out), "--run-name", "r")
+    assert result.returncode == 0, result.stdout + result.stderr
+    run_dir = out / "r"
+    checkpoint = run_dir / "checkpoints" / "dqn_cartpole_20_steps.pt"
+    assert checkpoint.is_file() and (run_dir / "final_model.pt").is_file() and (run_dir / "eval.csv").is_file()
+    return {"out": out, "run_dir": run_dir, "checkpoint": checkpoint, "model": run_dir / "final_model.pt",
+            "checkpoint_bytes": checkpoint.read_bytes(), "digests": digests(run_dir)}
+
+
+class Background:
+    """The subprocesses of the selected tests, ``WORKERS`` at a time: the shared run first, then the jobs that do
+    not need it, then those that do (by then it is done)."""
+
+    def __init__(self, base: Path, keys: list[str], want_run: bool):
+        self.base = base
+        self.pool = ThreadPoolExecutor(max_workers=WORKERS)
+        self.jobs: dict[str, Future] = {}
+        if want_run or any(JOBS[key][0] for key in keys):
+            self.jobs["shared-run"] = self.pool.submit(train, base / "shared-run")
+        for key in sorted(dict.fromkeys(keys), key=lambda k: JOBS[k][0]):
+            self.submit(key)
+
+    def folder(self, key: str) -> Path:
+        return self.base / key
+
+    def shared_run(self) -> dict:
+        if "shared-run" not in self.jobs:  # only from the main thread: the jobs that need it make sure of it
+            self.jobs["shared-run"] = self.pool.submit(train, self.base / "shared-run")
+        return self.jobs["shared-run"].result()
+
+    def submit(self, key: str) -> None:
+        needs_run, build = JOBS[key]
+        if needs_run and "shared-run" not in self.jobs:
+            self.jobs["shared-run"] = self.pool.submit(train, self.base / "shared-run")
+
+        def work() -> subprocess.CompletedProcess:
+            folder = self.folder(key)
+            folder.mkdir(parents=True)
+            return run(*build(folder, self.shared_run))
+        self.jobs[key] = self.pool.submit(work)
+
+    def result(self, key: str) -> subprocess.CompletedProcess:
+        if key not in self.jobs:
+            self.submit(key)
+        return self.jobs[key].result()
+
+
 @pytest.fixture(scope="module", autouse=True)
-def prefetched(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
-    """Queues the subprocess of every selected flag test; autouse, so they run while the tests before them do."""
-    jobs = Prefetch(tmp_path_factory.mktemp("bad_input"))
-    for item in request.session.items:  # the tests that will run, in order, after -k / deselection
-        if item.path != Path(__file__) or not hasattr(item, "callspec"):
-            continue
-        params, out = item.callspec.params, jobs.folder(item.name)
-        if item.originalname == "test_algo_rejects_bad_input":
-            jobs.submit(item.name, f"algos/{params['algo']}.py", *params["args"], "--output-dir", str(out))
-        elif item.originalname == "test_unwritable_output_dir":
-            jobs.submit(item.name, f"algos/{params['algo']}.py", "--buffer-size", "64", "--batch-size", "32",
-                        "--output-dir", str(unwritable(out)))
+def background(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """Autouse, so the subprocesses run while the in-process tests do."""
+    mine = [item for item in request.session.items if item.path == Path(__file__)]  # after -k / deselection
+    params = [item.callspec.params for item in mine if hasattr(item, "callspec")]
+    jobs = Background(tmp_path_factory.mktemp("bad_input"), [p["job"] for p in params if "job" in p],
+                      want_run=any("shared" in item.fixturenames for item in mine))
     yield jobs
     jobs.pool.shutdown(cancel_futures=True)
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """The cheapest real run: a checkpoint at step 200, a final model at 400, an eval.csv."""
-    out = tmp_path_factory.mktemp("trained")
-    result = run("algos/dqn_cartpole.py", "--total-timesteps", "400", "--learning-starts", "100", "--buffer-size",
-                 "200", "--batch-size", "16", "--eval-freq", "0", "--eval-episodes", "1", "--checkpoint-freq", "200",
-                 "--output-dir", str(out), "--run-name", "r", timeout=120)
-    assert result.returncode == 0, result.stdout + result.stderr
-    run_dir = out / "r"
-    checkpoint = run_dir / "checkpoints" / "dqn_cartpole_200_steps.pt"
-    assert checkpoint.is_file() and (run_dir / "final_model.pt").is_file()
-    return {"run_dir": run_dir, "checkpoint": checkpoint, "model": run_dir / "final_model.pt",
-            "checkpoint_bytes": checkpoint.read_bytes(), "digests": digests(run_dir)}
+def shared(background: Background) -> dict:
+    return background.shared_run()
 
 
-@pytest.fixture(scope="module")
-def unreadable(trained: dict, tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """--resume of a truncated checkpoint and of random bytes: kind -> (path, result, output dir)."""
-    folder = tmp_path_factory.mktemp("unreadable")
-    data = trained["checkpoint_bytes"]
-    files = {"truncated": data[: len(data) // 2], "random-bytes": random.Random(0).randbytes(4096)}
-    results = {}
-    for kind, content in files.items():
-        path = folder / f"{kind}.pt"
-        path.write_bytes(content)
-        out = folder / f"out-{kind}"
-        results[kind] = (path, run("algos/dqn_cartpole.py", "--resume", str(path), "--output-dir", str(out)), out)
-    return results
+# -- in-process: training files, flags and env ids (every file, every case) -------------------------------------------
+
+@pytest.mark.parametrize("algo", CLASSIC + ATARI)
+def test_algo_parses_args_first(algo: str):
+    """What the in-process checks rely on: the loop is guarded, parses first, and makes its envs with ENV_MAKER."""
+    source = (ROOT / "algos" / f"{algo}.py").read_text()
+    assert '\nif __name__ == "__main__":\n    args = parse_args(Args)\n' in source
+    assert f"{ENV_MAKER[algo].__name__}(args.env_id" in source
+    assert hasattr(algo_module(algo), "Args")
 
 
-# -- training files: a flag combination check_args misses --------------------------------------------------------
-
-@pytest.mark.xfail(reason="check_args lets --learning-starts < --batch-size through: the first sample() raises "
-                          "ValueError with a traceback (exit 1) and leaves a run folder", strict=True)
-def test_learning_starts_below_batch_size(tmp_path: Path):
-    result = run("algos/dqn_cartpole.py", "--total-timesteps", "50", "--learning-starts", "10", "--batch-size", "32",
-                 "--buffer-size", "100", "--eval-freq", "0", "--eval-episodes", "1", "--output-dir", str(tmp_path))
-    # Either refused up front (exit 2, one line naming a flag) or trained once enough transitions are stored.
-    assert "Traceback" not in result.stderr, result.stderr
-    if result.returncode != 0:
-        assert_mentions(error_line(result), "--batch-size")
-        assert_empty_or_absent(tmp_path)
+@pytest.mark.parametrize(("algo", "case"), FLAG_PAIRS)
+def test_algo_rejects_bad_flag(monkeypatch: pytest.MonkeyPatch, algo: str, case: str):
+    args, texts = FLAGS[case]
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
+    monkeypatch.setattr(sys, "argv", [f"algos/{algo}.py", *args])
+    with pytest.raises(UsageError) as refused:
+        parse_args(algo_module(algo).Args)
+    assert_mentions(one_line(refused.value), *texts)
 
 
-# -- training files: checkpoints ---------------------------------------------------------------------------------------
-
-def test_checkpoints_load_with_weights_only(trained: dict):
-    for path in (trained["checkpoint"], trained["model"]):
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        assert isinstance(state, dict) and "q_network" in state and state["algo"] == "dqn_cartpole"
-    assert "args" in torch.load(trained["checkpoint"], map_location="cpu", weights_only=True)
-
-
-@pytest.mark.parametrize("kind", ["truncated", "random-bytes"])
-def test_resume_unreadable_file(trained: dict, unreadable: dict, kind: str):
-    path, result, out = unreadable[kind]
-    assert_mentions(error_line(result), str(path), "unreadable")
-    assert_empty_or_absent(out)
-    assert trained["checkpoint"].read_bytes() == trained["checkpoint_bytes"]
+@pytest.mark.parametrize(("algo", "case"), ENV_PAIRS)
+def test_algo_rejects_bad_env_id(algo: str, case: str):
+    env_id, texts = ENVS[family(algo)][case]
+    with pytest.raises(UsageError) as refused:
+        ENV_MAKER[algo](env_id).close()
+    assert_mentions(one_line(refused.value), *texts)
 
 
-@pytest.mark.xfail(reason="load_checkpoint keeps only torch's first line, which for a corrupt file says re-running "
-                          "torch.load with weights_only=False 'will likely succeed'", strict=True)
-def test_resume_random_bytes_gives_no_unsafe_advice(unreadable: dict):
-    _, result, _ = unreadable["random-bytes"]
-    assert "weights_only" not in error_line(result)
+@pytest.mark.parametrize("algo", CLASSIC + ATARI)
+def test_unwritable_output_dir(main, tmp_path: Path, algo: str):
+    folder = unwritable(tmp_path / "out")
+    line = refusal(main, f"algos/{algo}.py", "--buffer-size", "64", "--batch-size", "32", "--output-dir", str(folder))
+    assert_mentions(line, str(folder), "--output-dir")
+    assert_empty_or_absent(tmp_path / "cwd")
 
 
-def test_resume_model_file(trained: dict, tmp_path: Path):
-    result = run("algos/dqn_cartpole.py", "--resume", str(trained["model"]), "--output-dir", str(tmp_path))
-    assert_mentions(error_line(result), str(trained["model"]), "not a training checkpoint")
-    assert_empty_or_absent(tmp_path)
+# -- in-process: scripts -----------------------------------------------------------------------------------------------
 
-
-INCOMPATIBLE = [
-    pytest.param("dqn_cartpole", ["--env-id", "Acrobot-v1"],
-                 ["4-dim observations with 2 actions", "Acrobot-v1", "6-dim observations with 3 actions"], id="env"),
-    pytest.param("dueling_dqn_cartpole", [], ["algos/dqn_cartpole.py"], id="dueling"),
-    pytest.param("double_dqn_cartpole", [], ["algos/dqn_cartpole.py"], id="double"),
-    pytest.param("dqn_atari", [], ["algos/dqn_cartpole.py"], id="atari"),
-]
-
-
-@pytest.mark.parametrize(("algo", "args", "texts"), INCOMPATIBLE)
-def test_resume_incompatible(trained: dict, tmp_path: Path, algo: str, args: list[str], texts: list[str]):
-    result = run(f"algos/{algo}.py", "--resume", str(trained["checkpoint"]), *args, "--output-dir", str(tmp_path))
-    assert_mentions(error_line(result), *texts)
-    assert trained["checkpoint"].read_bytes() == trained["checkpoint_bytes"]
-
-
-@pytest.mark.xfail(reason="Experiment.__init__ (make_run_dir) writes <output_dir>/<run_name>/config.json before "
-                          "_resume checks the checkpoint; without --output-dir that is the original run's "
-                          "config.json, overwritten with the rejected settings", strict=True)
-def test_failed_resume_leaves_the_run_folder_alone(trained: dict):
-    result = run("algos/dqn_cartpole.py", "--resume", str(trained["checkpoint"]), "--env-id", "Acrobot-v1")
-    assert result.returncode == 2, result.stderr
-    assert digests(trained["run_dir"]) == trained["digests"]
-
-
-@pytest.mark.xfail(reason="make_run_dir runs before _resume's compatibility check, so a refused resume leaves "
-                          "<output-dir>/<run_name>/config.json behind", strict=True)
-def test_failed_resume_makes_no_run_folder(trained: dict, tmp_path: Path):
-    result = run("algos/dqn_cartpole.py", "--resume", str(trained["checkpoint"]), "--env-id", "Acrobot-v1",
-                 "--output-dir", str(tmp_path))
-    error_line(result)
-    assert_empty_or_absent(tmp_path)
-
-
-# -- scripts -----------------------------------------------------------------------------------------------------------
-
-def test_render_missing_model(tmp_path: Path):
-    model = tmp_path / "nope.pt"
-    result = run("scripts/render.py", "--model", str(model), "--output", str(tmp_path / "a.gif"))
-    assert_mentions(error_line(result), str(model), "does not exist")
+def test_render_missing_model(main, tmp_path: Path):
+    line = refusal(main, "scripts/render.py", "--model", str(tmp_path / "nope.pt"), "--output", str(tmp_path / "a.gif"))
+    assert_mentions(line, str(tmp_path / "nope.pt"), "does not exist")
     assert not (tmp_path / "a.gif").exists()
 
 
-def test_render_bad_output_suffix(trained: dict, tmp_path: Path):
-    result = run("scripts/render.py", "--model", str(trained["model"]), "--output", str(tmp_path / "x.txt"))
-    assert_mentions(error_line(result), "--output", ".gif", ".mp4")
-    assert not (tmp_path / "x.txt").exists()
-
-
-def test_render_model_on_other_env(trained: dict, tmp_path: Path):
-    result = run("scripts/render.py", "--model", str(trained["model"]), "--env-id", "Acrobot-v1",
-                 "--output", str(tmp_path / "a.gif"))
-    assert_mentions(error_line(result), str(trained["model"]), "Acrobot-v1")
-    assert not (tmp_path / "a.gif").exists()
-
-
-def test_plot_curves_folder_without_eval_csv(tmp_path: Path):
-    result = run("scripts/plot_curves.py", str(tmp_path), "--output", str(tmp_path / "c.png"))
-    assert_mentions(error_line(result), str(tmp_path / "eval.csv"))
+def test_plot_curves_folder_without_eval_csv(main, tmp_path: Path):
+    line = refusal(main, "scripts/plot_curves.py", str(tmp_path / "cwd"), "--output", str(tmp_path / "c.png"))
+    assert_mentions(line, str(tmp_path / "cwd" / "eval.csv"))
     assert not (tmp_path / "c.png").exists()
 
 
-PLOT_BUGS = [
-    pytest.param(True, "missing/c.png", id="output-in-missing-folder",
-                 marks=pytest.mark.xfail(reason="fig.savefig raises FileNotFoundError: traceback, exit 1",
-                                         strict=True)),
-    pytest.param(True, "c.txt", id="output-unknown-format",
-                 marks=pytest.mark.xfail(reason="fig.savefig raises ValueError 'Format txt is not supported': "
-                                                "traceback, exit 1", strict=True)),
-    pytest.param(False, "c.png", id="no-run-folders",
-                 marks=pytest.mark.xfail(reason="with no RUN_DIRS it writes an empty figure and exits 0", strict=True)),
-]
+def test_plot_curves_no_run_folders(main, tmp_path: Path):
+    refusal(main, "scripts/plot_curves.py", "--output", str(tmp_path / "c.png"))
+    assert not (tmp_path / "c.png").exists()
 
 
-@pytest.mark.parametrize(("with_run", "output"), PLOT_BUGS)
-def test_plot_curves_bad_input(trained: dict, tmp_path: Path, with_run: bool, output: str):
-    runs = [str(trained["run_dir"])] if with_run else []
-    result = run("scripts/plot_curves.py", *runs, "--output", str(tmp_path / output))
-    # Refused in one line, or (a missing output folder) made and the figure written.
-    assert "Traceback" not in result.stderr, result.stderr
-    if result.returncode != 0 or not with_run:
-        error_line(result)
+# -- in-process, with the shared run: checkpoints, resume, render, plot ---------------------------------------------
+
+def test_checkpoints_load_with_weights_only(shared: dict):
+    for path in (shared["checkpoint"], shared["model"]):
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        assert isinstance(state, dict) and "q_network" in state and state["algo"] == "dqn_cartpole"
+    assert "args" in torch.load(shared["checkpoint"], map_location="cpu", weights_only=True)
 
 
-def test_list_envs_no_match():
-    result = run("scripts/list_envs.py", "--grep", "zzzz")
-    assert result.returncode == 0, result.stderr
-    assert "Traceback" not in result.stderr
+@pytest.mark.parametrize("kind", ["truncated", "random-bytes"])
+def test_resume_unreadable_file(main, shared: dict, tmp_path: Path, kind: str):
+    data = shared["checkpoint_bytes"]
+    path = tmp_path / f"{kind}.pt"
+    path.write_bytes(data[: len(data) // 2] if kind == "truncated" else random.Random(0).randbytes(4096))
+    line = refusal(main, "algos/dqn_cartpole.py", "--resume", str(path), "--output-dir", str(tmp_path / "out"))
+    assert_mentions(line, str(path), "unreadable")
+    assert_no_torch_advice(line)
+    assert_empty_or_absent(tmp_path / "out")
+    assert_empty_or_absent(tmp_path / "cwd")
+    assert shared["checkpoint"].read_bytes() == shared["checkpoint_bytes"]
+
+
+def test_resume_model_file(main, shared: dict, tmp_path: Path):
+    line = refusal(main, "algos/dqn_cartpole.py", "--resume", str(shared["model"]),
+                   "--output-dir", str(tmp_path / "out"))
+    assert_mentions(line, str(shared["model"]), "not a training checkpoint")
+    assert_empty_or_absent(tmp_path / "out")
+
+
+@pytest.mark.parametrize("case", list(INCOMPATIBLE))
+def test_resume_incompatible_touches_no_file(main, shared: dict, tmp_path: Path, case: str):
+    """Refused in one line; neither the original run's files (config.json included) nor a new run folder."""
+    algo, args, texts, with_output_dir = INCOMPATIBLE[case]
+    out = ["--output-dir", str(tmp_path / "out")] if with_output_dir else []
+    line = refusal(main, f"algos/{algo}.py", "--resume", str(shared["checkpoint"]), *args, *out)
+    assert_mentions(line, *texts)
+    assert digests(shared["run_dir"]) == shared["digests"]
+    assert sorted(p.name for p in shared["out"].iterdir()) == ["r"]
+    assert_empty_or_absent(tmp_path / "out")
+    assert_empty_or_absent(tmp_path / "cwd")
+
+
+@pytest.mark.parametrize("algo", ATARI)
+def test_atari_algo_refuses_classic_checkpoint(main, shared: dict, tmp_path: Path, algo: str):
+    # --resume takes its defaults from the checkpoint, so the Atari file is asked to make CartPole-v1
+    line = refusal(main, f"algos/{algo}.py", "--resume", str(shared["checkpoint"]), "--output-dir", str(tmp_path / "o"))
+    assert_mentions(line, "algos/dqn_cartpole.py")
+    assert digests(shared["run_dir"]) == shared["digests"]
+    assert_empty_or_absent(tmp_path / "o")
+
+
+def test_render_bad_output_suffix(main, shared: dict, tmp_path: Path):
+    line = refusal(main, "scripts/render.py", "--model", str(shared["model"]), "--output", str(tmp_path / "x.txt"))
+    assert_mentions(line, "--output", ".gif", ".mp4")
+    assert not (tmp_path / "x.txt").exists()
+
+
+def test_render_model_on_other_env(main, shared: dict, tmp_path: Path):
+    line = refusal(main, "scripts/render.py", "--model", str(shared["model"]), "--env-id", "Acrobot-v1",
+                   "--output", str(tmp_path / "a.gif"))
+    assert_mentions(line, str(shared["model"]), "Acrobot-v1")
+    assert not (tmp_path / "a.gif").exists()
+
+
+def test_plot_curves_output_in_missing_folder(main, shared: dict, tmp_path: Path):
+    main("scripts/plot_curves.py", str(shared["run_dir"]), "--output", str(tmp_path / "missing" / "c.png"))
+    assert (tmp_path / "missing" / "c.png").is_file()
+
+
+def test_plot_curves_output_unknown_format(main, shared: dict, tmp_path: Path):
+    line = refusal(main, "scripts/plot_curves.py", str(shared["run_dir"]), "--output", str(tmp_path / "c.txt"))
+    assert_mentions(line, ".png", ".svg", ".pdf")
+    assert not (tmp_path / "c.txt").exists()
+
+
+# -- end to end: the background subprocesses (last: they have run meanwhile) ----------------------------------------
+
+@pytest.mark.parametrize("job", [f"{algo}-{case}" for algo, case in E2E_FLAGS])
+def test_e2e_bad_flag(background: Background, job: str):
+    case = next(c for a, c in E2E_FLAGS if job == f"{a}-{c}")
+    assert_mentions(error_line(background.result(job)), *FLAGS[case][1])
+    assert_empty_or_absent(background.folder(job) / "out")
+
+
+@pytest.mark.parametrize("job", [f"{algo}-{case}" for algo, case in E2E_ENVS])
+def test_e2e_bad_env_id(background: Background, job: str):
+    algo, case = next((a, c) for a, c in E2E_ENVS if job == f"{a}-{c}")
+    assert_mentions(error_line(background.result(job)), *ENVS[family(algo)][case][1])  # one line: no ALE banner
+    assert_empty_or_absent(background.folder(job) / "out")
+
+
+@pytest.mark.parametrize("job", [f"unwritable-{E2E_UNWRITABLE}"])
+def test_e2e_unwritable_output_dir(background: Background, job: str):
+    line = error_line(background.result(job))  # one line: the ALE banner of the game it loaded is silenced
+    assert_mentions(line, str(background.folder(job) / "a-file" / "sub"), "--output-dir")
+
+
+@pytest.mark.parametrize("job", ["resume-random-bytes"])
+def test_e2e_resume_unreadable_file(background: Background, job: str):
+    line = error_line(background.result(job))
+    assert_mentions(line, str(background.folder(job) / "random-bytes.pt"), "unreadable")
+    assert_no_torch_advice(line)
+    assert_empty_or_absent(background.folder(job) / "out")
+
+
+@pytest.mark.parametrize("job", ["resume-other-env"])
+def test_e2e_failed_resume_touches_no_file(background: Background, shared: dict, job: str):
+    assert_mentions(error_line(background.result(job)), "Acrobot-v1")
+    assert digests(shared["run_dir"]) == shared["digests"]  # config.json included
+    assert sorted(p.name for p in shared["out"].iterdir()) == ["r"]
+
+
+@pytest.mark.parametrize("job", ["render-missing-model"])
+def test_e2e_render_missing_model(background: Background, job: str):
+    folder = background.folder(job)
+    assert_mentions(error_line(background.result(job)), str(folder / "nope.pt"), "does not exist")
+    assert not (folder / "a.gif").exists()
+
+
+@pytest.mark.parametrize("job", ["plot-no-run-folders"])
+def test_e2e_plot_curves_no_run_folders(background: Background, job: str):
+    error_line(background.result(job))
+    assert not (background.folder(job) / "c.png").exists()
+
+
+@pytest.mark.parametrize("job", ["list-envs-no-match"])
+def test_e2e_list_envs_no_match(background: Background, job: str):
+    result = background.result(job)
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
     lines = [line for line in result.stdout.splitlines() if line.strip()]
     assert lines == ["# 0 ids; pass one to algos/dqn_atari.py --env-id"]
 
 
-@pytest.mark.xfail(reason="--family is a plain str: an unknown value silently lists every id, exit 0", strict=True)
-def test_list_envs_unknown_family():
-    result = run("scripts/list_envs.py", "--family", "v6")
-    assert "Traceback" not in result.stderr
-    assert result.returncode == 2 and "--family" in result.stderr, result.stdout[-300:] + result.stderr
-
-
-# -- training files: flags (last in the file: ``prefetched`` has run them meanwhile) ----------------------------------
-
-@pytest.mark.parametrize(("algo", "args", "texts", "case"), ALGO_CASES)
-def test_algo_rejects_bad_input(prefetched: Prefetch, request: pytest.FixtureRequest, algo, args, texts, case):
-    line = error_line(prefetched.result(request.node.name), alone=case not in AFTER_ENV)
-    assert_mentions(line, *texts)
-    assert_empty_or_absent(prefetched.folder(request.node.name))
-
-
-@pytest.mark.parametrize("algo", CLASSIC + ATARI)
-def test_unwritable_output_dir(prefetched: Prefetch, request: pytest.FixtureRequest, algo):
-    # The folder is made after the envs; for Atari the ALE banner comes first on stderr.
-    line = error_line(prefetched.result(request.node.name), alone=algo in CLASSIC)
-    assert_mentions(line, str(prefetched.folder(request.node.name) / "a-file" / "sub"), "--output-dir")
+@pytest.mark.parametrize("job", ["list-envs-unknown-family"])
+def test_e2e_list_envs_unknown_family(background: Background, job: str):
+    result = background.result(job)  # tyro refuses the value (in its own boxed message, not one line)
+    shown = f"exit code {result.returncode}\nstdout:\n{result.stdout[-300:]}\nstderr:\n{result.stderr}"
+    assert result.returncode != 0 and "Traceback" not in result.stderr, shown
+    assert "--family" in result.stderr, shown
+    assert "NoFrameskip-v4" not in result.stdout and " ids; " not in result.stdout, shown
