@@ -1,7 +1,8 @@
 """Learning check on classic control: DQN vs Double DQN vs Dueling DQN, several seeds, default budget.
 
     python benchmarks/classic_control.py                          # CartPole-v1 and Acrobot-v1, 3 seeds
-    python benchmarks/classic_control.py --envs CartPole-v1 --algos dqn_cartpole --extra-args=--bf16 --name cartpole_bf16
+    python benchmarks/classic_control.py --envs CartPole-v1 --algos dqn_cartpole \
+        --extra-args=--bf16 --name cartpole_bf16
 
 Each run is the training file with its defaults (500k steps, CleanRL's CartPole settings) and
 ``--eval-freq 0``, so the number reported is the final greedy evaluation over ``--eval-episodes``
