@@ -72,7 +72,6 @@ def test_render_writes_a_gif_of_the_rgb_screen(runs, tmp_path):
 
 
 def test_plot_curves(runs, tmp_path):
-    pytest.importorskip("matplotlib")
     out, _ = runs
     png = tmp_path / "curves.png"
     result = run("scripts/plot_curves.py", str(out / "dqn_cartpole"), str(out / "double_dqn_cartpole"),
