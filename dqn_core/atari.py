@@ -79,6 +79,7 @@ __all__ = [
     "WarpFrame",
     "list_atari_env_ids",
     "make_atari_env",
+    "wrapper_chain",
 ]
 
 Info = dict[str, Any]
@@ -262,6 +263,14 @@ class FrameStack(gym.Wrapper):
         self._frames[self._oldest] = obs  # overwrite the oldest frame
         self._oldest = (self._oldest + 1) % self.k
         return self._stack(), reward, terminated, truncated, info
+
+
+def wrapper_chain(env: gym.Env) -> list[gym.Env]:
+    """The env and every layer under it, outermost first, the base env last."""
+    layers = [env]
+    while isinstance(layers[-1], gym.Wrapper):
+        layers.append(layers[-1].env)
+    return layers
 
 
 def list_atari_env_ids() -> list[str]:

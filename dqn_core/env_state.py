@@ -20,6 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dqn_core.atari import wrapper_chain
+
 _PLAIN = (bool, int, float, str, type(None))
 
 
@@ -46,13 +48,6 @@ def _set_attributes(obj: Any, state: dict[str, Any]) -> None:
             setattr(obj, name, value)
 
 
-def _layers(env: gym.Env) -> list[gym.Env]:
-    layers = [env]
-    while isinstance(layers[-1], gym.Wrapper):
-        layers.append(layers[-1].env)
-    return layers
-
-
 def restorable(env: gym.Env) -> bool:
     """True for Atari and gymnasium's classic-control envs, whose whole state we can capture."""
     base = env.unwrapped
@@ -60,7 +55,7 @@ def restorable(env: gym.Env) -> bool:
 
 
 def env_state(env: gym.Env) -> dict[str, Any]:
-    *wrappers, base = _layers(env)
+    *wrappers, base = wrapper_chain(env)
     state: dict[str, Any] = {
         "wrappers": [_plain_attributes(w) for w in wrappers],
         "np_random": base.np_random.bit_generator.state,
@@ -74,7 +69,7 @@ def env_state(env: gym.Env) -> dict[str, Any]:
 
 
 def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
-    *wrappers, base = _layers(env)
+    *wrappers, base = wrapper_chain(env)
     if len(wrappers) != len(state["wrappers"]):
         raise ValueError("env state was saved from a differently wrapped env")
     for wrapper, attributes in zip(wrappers, state["wrappers"], strict=True):

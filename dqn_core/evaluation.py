@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dqn_core.atari import EpisodeStats, EpisodicLifeEnv
+from dqn_core.atari import EpisodeStats, EpisodicLifeEnv, wrapper_chain
 
 
 class EvalResult(NamedTuple):
@@ -37,19 +37,17 @@ class EvalResult(NamedTuple):
 
 
 def episode_stats(env: gym.Env) -> EpisodeStats:
-    while not isinstance(env, EpisodeStats):
-        if not isinstance(env, gym.Wrapper):
-            raise TypeError("evaluate() needs an env wrapped in dqn_core.atari.EpisodeStats")
-        env = env.env
-    return env
+    for layer in wrapper_chain(env):
+        if isinstance(layer, EpisodeStats):
+            return layer
+    raise TypeError("evaluate() needs an env wrapped in dqn_core.atari.EpisodeStats")
 
 
 def _end_game(env: gym.Env) -> None:
     """Make the next reset a real one even under EpisodicLifeEnv."""
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, EpisodicLifeEnv):
-            env.was_real_done = True
-        env = env.env
+    for layer in wrapper_chain(env):
+        if isinstance(layer, EpisodicLifeEnv):
+            layer.was_real_done = True
 
 
 def greedy_action(q_network: torch.nn.Module, obs: np.ndarray, device: torch.device) -> int:

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import torch
 
-from dqn_core.atari import EpisodeStats, make_atari_env
+from dqn_core.atari import make_atari_env
 from dqn_core.buffers import ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.envs import make_classic_env
 from dqn_core.errors import CheckpointError, TrainingDiverged
-from dqn_core.evaluation import evaluate
+from dqn_core.evaluation import episode_stats, evaluate
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN, QNetwork
 from tests.helpers import ROOT, run
@@ -112,9 +112,7 @@ def test_kill_9_then_resume_loses_at_most_one_checkpoint_interval(tmp_path):
 
 def test_eval_plays_full_games_through_life_losses():
     env = make_atari_env("BreakoutNoFrameskip-v4", seed=0)
-    stats = env
-    while not isinstance(stats, EpisodeStats):
-        stats = stats.env
+    stats = episode_stats(env)
 
     resets = []
     base_reset = stats.env.reset
