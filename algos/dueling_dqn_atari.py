@@ -94,6 +94,8 @@ class Args:
 
 
 if __name__ == "__main__":
+    # Adam's moment estimates decay into denormal floats, which make x86 CPU math ~10x slower
+    torch.set_flush_denormal(True)
     args = parse_args(Args)
     device = pick_device(args.device)
     seed_everything(args.seed, args.torch_deterministic)
