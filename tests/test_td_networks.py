@@ -90,3 +90,18 @@ def test_linear_schedule():
     assert linear_schedule(1.0, 0.05, 100, 100) == pytest.approx(0.05)
     assert linear_schedule(1.0, 0.05, 100, 10_000) == 0.05
     assert linear_schedule(1.0, 0.05, 0, 0) == 0.05
+
+
+def test_nature_cnn_is_channels_last_and_computes_the_same_as_nchw():
+    torch.manual_seed(0)
+    net = NatureCNN(n_actions=6)
+    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert all(c.weight.is_contiguous(memory_format=torch.channels_last) for c in convs)
+    nchw = NatureCNN(n_actions=6)
+    nchw.load_state_dict(net.state_dict())
+    for c in nchw.modules():
+        if isinstance(c, torch.nn.Conv2d):
+            c.weight.data = c.weight.data.contiguous()
+    obs = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8)
+    with torch.no_grad():
+        torch.testing.assert_close(net(obs), nchw(obs), rtol=1e-5, atol=1e-5)
