@@ -305,9 +305,14 @@ def shared(background: Background) -> dict:
 
 @pytest.mark.parametrize("algo", CLASSIC + ATARI)
 def test_algo_parses_args_first(algo: str):
-    """What the in-process checks rely on: the loop is guarded, parses first, and makes its envs with ENV_MAKER."""
+    """What the in-process checks rely on: the loop is guarded, parses first, and makes its envs with ENV_MAKER.
+
+    Only the denormal flush comes before parsing: set after torch has started its worker threads, it
+    does not reach them, and Adam's step stays ~13x slower (benchmarks/denormals.py)."""
     source = (ROOT / "algos" / f"{algo}.py").read_text()
-    assert '\nif __name__ == "__main__":\n    args = parse_args(Args)\n' in source
+    main = source[source.index('\nif __name__ == "__main__":\n'):].splitlines()[2:5]
+    assert main[0].lstrip().startswith("#") and main[1:] == ["    torch.set_flush_denormal(True)",
+                                                             "    args = parse_args(Args)"]
     assert f"{ENV_MAKER[algo].__name__}(args.env_id" in source
     assert hasattr(algo_module(algo), "Args")
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import csv
 
 import imageio.v2 as imageio
@@ -10,7 +9,7 @@ import pytest
 import torch
 
 from dqn_core.checkpoint import load_checkpoint
-from tests.helpers import ATARI_TINY, CLASSIC_TINY, ROOT, run
+from tests.helpers import ATARI_TINY, CLASSIC_TINY, run
 
 ALGOS = {
     "dqn_cartpole": CLASSIC_TINY,
@@ -86,10 +85,3 @@ def test_list_envs():
     assert result.returncode == 0
     assert result.stdout.splitlines()[:2] == ["ALE/Pong-v5", "PongNoFrameskip-v4"]
 
-
-@pytest.mark.parametrize("algo", ALGOS)
-def test_training_file_flushes_denormals_before_anything_else(algo):
-    # Set later, torch's worker threads keep computing on denormals, ~13x slower (benchmarks/denormals.py).
-    tree = ast.parse((ROOT / "algos" / f"{algo}.py").read_text())
-    main = next(n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test))
-    assert ast.unparse(main.body[0]) == "torch.set_flush_denormal(True)"

@@ -1,0 +1,91 @@
+"""How far a bf16-autocast TD update is from the fp32 one, on real Pong replay data.
+
+    python benchmarks/bf16_precision.py --checkpoint runs/<run>/checkpoints/dqn_atari_750000_steps.pt
+
+The checkpoint must be a dqn_atari checkpoint saved with ``--save-buffer``. From its replay buffer
+the script samples ``--batches`` batches of 32. For each one it computes the TD update's gradient
+twice, from the same weights: in fp32, and under bf16 autocast as ``--bf16`` does. It reports:
+
+- the cosine similarity between the two gradients (1.0 means the same direction);
+- the mean absolute difference of the TD errors, relative to the fp32 TD errors' mean size.
+
+Writes ``benchmarks/results/bf16_precision.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import tyro
+
+from dqn_core.buffers import FrameReplayBuffer
+from dqn_core.checkpoint import load_checkpoint
+from dqn_core.experiment import _numpy
+from dqn_core.networks import build_q_network
+from dqn_core.td import dqn_loss, td_target
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from classic_control import machine  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class Args:
+    checkpoint: str
+    """dqn_atari checkpoint written with --save-buffer"""
+    batches: int = 50
+    """batches of 32 to compare"""
+
+
+def td_gradient(q_network, target_network, data, bf16: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The flattened gradient of the Huber TD loss, and the TD errors, as dqn_atari computes them."""
+    q_network.zero_grad()
+    with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        target = td_target(data.rewards, data.terminated, target_network(data.next_obs), 0.99)
+        q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
+        loss = dqn_loss(q_sa, target, "huber")
+    loss.backward()
+    grad = torch.cat([p.grad.flatten() for p in q_network.parameters()])
+    return grad.clone(), (target.float() - q_sa.float()).detach()
+
+
+if __name__ == "__main__":
+    torch.set_flush_denormal(True)
+    args = tyro.cli(Args)
+    saved = load_checkpoint(args.checkpoint)
+    if saved.get("buffer") is None:
+        sys.exit(f"error: {args.checkpoint} has no replay buffer; use a checkpoint written with --save-buffer")
+    q_network, target_network = build_q_network(saved["network"]), build_q_network(saved["network"])
+    q_network.load_state_dict(saved["q_network"])
+    target_network.load_state_dict(saved["target_network"])
+    target_network.requires_grad_(False)
+    buffer_state = _numpy(saved["buffer"])
+    rb = FrameReplayBuffer(int(buffer_state["capacity"]), stack=saved["network"]["in_channels"], seed=0)
+    rb.load_state_dict(buffer_state)
+    cosines, deviations, td_sizes = [], [], []
+    for _ in range(args.batches):
+        data = rb.sample(32)
+        g32, e32 = td_gradient(q_network, target_network, data, bf16=False)
+        g16, e16 = td_gradient(q_network, target_network, data, bf16=True)
+        cosines.append(torch.nn.functional.cosine_similarity(g32, g16, dim=0).item())
+        deviations.append(((e16 - e32).abs().mean() / e32.abs().mean()).item())
+        td_sizes.append(e32.abs().mean().item())
+    result = {
+        "checkpoint_step": int(saved["step"]),
+        "batches": args.batches,
+        "grad_cosine_mean": round(statistics.mean(cosines), 4),
+        "grad_cosine_min": round(min(cosines), 4),
+        "td_error_relative_deviation_mean": round(statistics.mean(deviations), 4),
+        "td_error_abs_mean_fp32": round(statistics.mean(td_sizes), 4),
+    }
+    print(json.dumps(result, indent=2))
+    out = ROOT / "benchmarks" / "results" / "bf16_precision.json"
+    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), **result},
+                              indent=2) + "\n")
+    print(f"wrote {out}")
