@@ -86,8 +86,8 @@ class NatureCNN(nn.Module):
             self.head: nn.Module = DuelingHead(3136, n_actions, hidden=512)
         else:
             self.head = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, n_actions))
-        # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: it saves a
-        # layout conversion per conv and makes a batch-32 update ~25 % faster in fp32. Values are unchanged.
+        # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: a batch-32 fp32
+        # update takes ~26 % less time (benchmarks/update_time.py). The values are unchanged.
         self.to(memory_format=torch.channels_last)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
