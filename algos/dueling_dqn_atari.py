@@ -94,7 +94,7 @@ class Args:
 
 
 if __name__ == "__main__":
-    # Adam's moment estimates decay into denormal floats, which make x86 CPU math ~10x slower
+    # Adam's state decays into denormal floats, ~13x slower on x86; set this before torch starts threads
     torch.set_flush_denormal(True)
     args = parse_args(Args)
     device = pick_device(args.device)

@@ -84,4 +84,3 @@ def test_list_envs():
     result = run("scripts/list_envs.py", "--grep", "pong")
     assert result.returncode == 0
     assert result.stdout.splitlines()[:2] == ["ALE/Pong-v5", "PongNoFrameskip-v4"]
-
