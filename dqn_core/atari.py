@@ -2,24 +2,29 @@
 
 ``make_atari_env`` wraps a raw ALE environment in this order, innermost first::
 
-    EpisodeStats -> NoopResetEnv (noop_max > 0) -> MaxAndSkipEnv -> EpisodicLifeEnv (episodic_life)
+    NoopResetEnv (noop_max > 0) -> MaxAndSkipEnv -> EpisodeStats -> EpisodicLifeEnv (episodic_life)
     -> FireResetEnv (game has FIRE) -> WarpFrame -> ClipRewardEnv (clip_reward)
     -> FrameStack (frame_stack >= 1)
 
 What each wrapper guarantees:
 
+- ``NoopResetEnv(env, noop_max=30)``: every reset is followed by ``n`` single-frame NOOPs,
+  ``n`` uniform in ``[1, noop_max]`` drawn from ``env.unwrapped.np_random`` (so
+  ``reset(seed=...)`` makes it reproducible). ``last_noops`` holds the last ``n``; the
+  reset's info carries what they scored as ``info["noop_reward"]`` (Skiing scores every frame).
+- ``MaxAndSkipEnv(env, skip=4)``: one agent step plays the action for ``skip`` emulator
+  frames, sums the rewards and returns the pixel-wise max of the last two frames (Atari
+  sprites flicker between frames). If the game ends (or hits its frame limit) before the
+  last frame, it stops there and returns that frame. It calls the ALE itself and fetches
+  only the screens it uses, so only step-free wrappers (``NoopResetEnv``, gymnasium's
+  checkers) may sit between it and the ALE env; it raises ``TypeError`` otherwise. Its
+  info holds the ALE env's keys (``lives``, ``episode_frame_number``, ``frame_number``).
 - ``EpisodeStats(env)``: when the *real* game ends (terminated or truncated by the
   emulator), that step's info carries ``info["episode"] = {"r": float, "l": int}``: the
-  raw, unclipped return of the whole game (all lives) and its number of emulator frames.
-  It sits innermost, so life-loss terminations and reward clipping above it never touch
-  these numbers. The outer wrappers pass that info dict through unchanged.
-- ``NoopResetEnv(env, noop_max=30)``: every reset is followed by ``n`` NOOP actions,
-  ``n`` uniform in ``[1, noop_max]`` drawn from ``env.unwrapped.np_random`` (so
-  ``reset(seed=...)`` makes it reproducible). ``last_noops`` holds the last ``n``.
-- ``MaxAndSkipEnv(env, skip=4)``: one agent step repeats the action ``skip`` times, sums
-  the rewards and returns the pixel-wise max of the last two frames (Atari sprites
-  flicker between frames). If the game ends early, it stops there; if only one frame was
-  seen, that frame is returned.
+  raw, unclipped return of the whole game (all lives, the reset's no-ops included) and
+  its number of emulator frames. It sits under the life-loss and clipping wrappers, so
+  they never touch these numbers; the outer wrappers pass that info dict through
+  unchanged. On envs without a frame count (classic control) ``l`` counts steps.
 - ``EpisodicLifeEnv(env)``: losing a life returns ``terminated=True`` (a learning signal),
   but the game goes on: ``reset()`` then only takes one NOOP step. It truly resets the
   game when it is really over (``was_real_done``) or when a seed is passed.
@@ -89,26 +94,24 @@ LIST_ENVS_HINT = "list ids with: python scripts/list_envs.py"
 
 
 class EpisodeStats(gym.Wrapper):
-    """Adds ``info["episode"] = {"r", "l"}`` (raw return, emulator frames) at game end."""
+    """Adds ``info["episode"] = {"r", "l"}`` (raw return, length) when the game ends."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        frameskip = getattr(env.unwrapped, "_frameskip", 1)
-        if not isinstance(frameskip, int):
-            raise TypeError(f"EpisodeStats needs a fixed int frameskip, got {frameskip!r}")
-        self.frames_per_step = frameskip
         self.episode_return = 0.0
         self.episode_frames = 0
 
     def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
-        self.episode_return = 0.0
-        self.episode_frames = 0
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.episode_return = float(info.get("noop_reward", 0.0))
+        self.episode_frames = int(info.get("episode_frame_number", 0))
+        return obs, info
 
     def step(self, action: int) -> Step:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.episode_return += float(reward)
-        self.episode_frames += self.frames_per_step
+        # Atari reports the emulator's frame count; other envs count steps.
+        self.episode_frames = int(info.get("episode_frame_number", self.episode_frames + 1))
         if terminated or truncated:
             info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
         return obs, reward, terminated, truncated, info
@@ -128,38 +131,61 @@ class NoopResetEnv(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         # Draw after the inner reset: reset(seed=...) has just reseeded np_random.
         self.last_noops = int(self.unwrapped.np_random.integers(1, self.noop_max + 1))
+        noop_reward = 0.0
         for _ in range(self.last_noops):
-            obs, _, terminated, truncated, info = self.env.step(0)
+            obs, reward, terminated, truncated, info = self.env.step(0)
+            noop_reward += float(reward)
             if terminated or truncated:
                 # No seed here: reseeding would replay the same game-ending no-ops.
                 obs, info = self.env.reset(options=options)
-        return obs, info
+                noop_reward = 0.0
+        return obs, {**info, "noop_reward": noop_reward}
+
+
+def _check_drives_emulator(env: gym.Env) -> None:
+    """MaxAndSkipEnv calls the ALE itself: anything between it and the ALE env must not step."""
+    base = env.unwrapped
+    if not isinstance(base, ale_py.env.AtariEnv) or base.continuous or base._obs_type not in ("rgb", "grayscale"):
+        raise TypeError(f"MaxAndSkipEnv needs a discrete ale_py Atari env with rgb or grayscale frames, got {base}")
+    if base._frameskip != 1:
+        raise TypeError(f"MaxAndSkipEnv does the frame skipping; make the env with frameskip=1, "
+                        f"not {base._frameskip!r}")
+    for layer in wrapper_chain(env)[:-1]:
+        passive = isinstance(layer, (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker))
+        if not passive and type(layer).step is not gym.Wrapper.step:
+            raise TypeError(f"MaxAndSkipEnv steps the emulator directly and would skip {type(layer).__name__}.step; "
+                            "put that wrapper above MaxAndSkipEnv")
 
 
 class MaxAndSkipEnv(gym.Wrapper):
-    """Repeats each action ``skip`` times; returns the max of the last two frames."""
+    """Plays each action for ``skip`` emulator frames; returns the max of the last two frames."""
 
     def __init__(self, env: gym.Env, skip: int = 4) -> None:
         super().__init__(env)
         assert skip >= 1
-        assert env.observation_space.shape is not None
+        _check_drives_emulator(env)
         self.skip = skip
-        self._frames = np.zeros((2, *env.observation_space.shape), dtype=env.observation_space.dtype)
+        self._frames = np.zeros((2, *env.observation_space.shape), dtype=np.uint8)
 
     def step(self, action: int) -> Step:
+        # Straight to the emulator: the env's own step would fetch a screen for every frame.
+        base = self.unwrapped
+        ale, ale_action = base.ale, base._action_set[action]
+        grab = ale.getScreenRGB if base._obs_type == "rgb" else ale.getScreenGrayscale
         total_reward = 0.0
-        frames_seen = 0
-        for _ in range(self.skip):
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            # Alternate slots so the buffer always holds the two most recent frames.
-            self._frames[frames_seen % 2] = obs
-            frames_seen += 1
-            total_reward += float(reward)
-            if terminated or truncated:
+        grabbed = 0
+        for frame in range(self.skip):
+            total_reward += ale.act(ale_action)
+            game_over = ale.game_over()  # the game ended, or hit its frame limit (truncation)
+            if game_over or frame >= self.skip - 2:
+                grab(self._frames[grabbed])
+                grabbed += 1
+            if game_over:
                 break
-        if frames_seen == 1:  # slot 1 is stale (or never written)
-            return self._frames[0].copy(), total_reward, terminated, truncated, info
-        return np.maximum(self._frames[0], self._frames[1]), total_reward, terminated, truncated, info
+        obs = self._frames[0].copy() if grabbed == 1 else np.maximum(self._frames[0], self._frames[1])
+        info = {"lives": ale.lives(), "episode_frame_number": ale.getEpisodeFrameNumber(),
+                "frame_number": ale.getFrameNumber()}
+        return obs, total_reward, ale.game_over(with_truncation=False), ale.game_truncated(), info
 
 
 class EpisodicLifeEnv(gym.Wrapper):
@@ -332,10 +358,10 @@ def make_atari_env(
         make_kwargs = {"frameskip": 1, "repeat_action_probability": 0.0}
     env: gym.Env = gym.make(env_id, render_mode=render_mode, **make_kwargs)
 
-    env = EpisodeStats(env)
     if noop_max > 0:
         env = NoopResetEnv(env, noop_max=noop_max)
     env = MaxAndSkipEnv(env, skip=frame_skip)
+    env = EpisodeStats(env)
     if episodic_life:
         env = EpisodicLifeEnv(env)
     if "FIRE" in env.unwrapped.get_action_meanings():

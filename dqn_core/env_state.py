@@ -9,6 +9,9 @@ state)`` puts them back into an env built the same way. Captured:
 - for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for other envs, the base
   env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
 
+``state_fits(env, state)`` is False for a state saved from a differently wrapped env (an older
+version of the wrappers, say): ``restore_env_state`` raises ``ValueError`` for it.
+
 ``restorable(env)`` is True only for those two families: other envs (Box2D's LunarLander keeps its
 physics outside Python attributes) are not captured, and a resumed run starts a new episode.
 """
@@ -54,6 +57,12 @@ def restorable(env: gym.Env) -> bool:
     return hasattr(base, "ale") or type(base).__module__.startswith("gymnasium.envs.classic_control")
 
 
+def state_fits(env: gym.Env, state: dict[str, Any]) -> bool:
+    """True if ``state`` came from an env wrapped the same way: same layers, same attribute names."""
+    wrappers = wrapper_chain(env)[:-1]
+    return [set(attributes) for attributes in state["wrappers"]] == [set(_plain_attributes(w)) for w in wrappers]
+
+
 def env_state(env: gym.Env) -> dict[str, Any]:
     *wrappers, base = wrapper_chain(env)
     state: dict[str, Any] = {
@@ -70,7 +79,7 @@ def env_state(env: gym.Env) -> dict[str, Any]:
 
 def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
     *wrappers, base = wrapper_chain(env)
-    if len(wrappers) != len(state["wrappers"]):
+    if not state_fits(env, state):
         raise ValueError("env state was saved from a differently wrapped env")
     for wrapper, attributes in zip(wrappers, state["wrappers"], strict=True):
         _set_attributes(wrapper, attributes)

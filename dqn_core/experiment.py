@@ -41,7 +41,7 @@ import torch
 
 from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.env_state import env_state, restorable, restore_env_state
+from dqn_core.env_state import env_state, restorable, restore_env_state, state_fits
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
 from dqn_core.networks import build_q_network
@@ -135,6 +135,9 @@ class Experiment:
         check_compatible(saved, path, self.algo, self.args.env_id, self.q_network.config)
         if saved.get("nonfinite"):
             raise UsageError(f"{path} was saved after the loss became non-finite; resume an earlier checkpoint")
+        if saved.get("env") is not None and restorable(self.env) and not state_fits(self.env, _numpy(saved["env"])):
+            raise CheckpointError(f"{path} holds the env state of differently built wrappers (an older dqn version?); "
+                                  "resume it with the version that wrote it")
         self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
         self.q_network.load_state_dict(saved["q_network"])
         self.target_network.load_state_dict(saved["target_network"])

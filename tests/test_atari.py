@@ -122,38 +122,94 @@ def test_noop_bounds_are_inclusive():
 # --- MaxAndSkipEnv ---------------------------------------------------------------
 
 
-def test_max_and_skip_returns_max_of_last_two_frames_and_sums_rewards():
-    recorder = Recorder(raw("PongNoFrameskip-v4"))
-    env = MaxAndSkipEnv(recorder, skip=4)
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    nonzero = 0
-    for _ in range(150):
-        before = len(recorder.rewards)
-        obs, reward, terminated, truncated, _ = env.step(int(rng.integers(6)))
-        assert len(recorder.rewards) - before == 4
-        expected = np.maximum(recorder.frames[-2], recorder.frames[-1])
-        assert obs.dtype == np.uint8 and np.array_equal(obs, expected)
-        assert reward == sum(recorder.rewards[before:])
-        nonzero += reward != 0
-        assert not (terminated or truncated)
-    assert nonzero > 0  # Pong scores every ~250 raw frames, so the sum was exercised
+class ReferenceMaxAndSkip(gym.Wrapper):
+    """The naive version of MaxAndSkipEnv: the env's own step, one frame at a time, every frame kept."""
+
+    def __init__(self, env: gym.Env, skip: int = 4) -> None:
+        super().__init__(env)
+        self.skip = skip
+
+    def step(self, action):
+        frames, total = [], 0.0
+        for _ in range(self.skip):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            frames.append(obs)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        obs = np.maximum(frames[-2], frames[-1]) if len(frames) == self.skip >= 2 else frames[-1]
+        return obs, total, terminated, truncated, info
 
 
-@pytest.mark.parametrize("end_at, frames_in_last_step", [(5, 1), (7, 3)])
-def test_max_and_skip_stops_early_when_the_episode_ends(end_at, frames_in_last_step):
-    recorder = Recorder(raw("BreakoutNoFrameskip-v4"))
-    env = MaxAndSkipEnv(TerminateAfter(recorder, end_at), skip=4)
-    env.reset(seed=0)
-    env.step(1)
-    obs, _, terminated, _, _ = env.step(1)
-    assert terminated
-    assert len(recorder.actions) == end_at == 4 + frames_in_last_step
-    if frames_in_last_step == 1:
-        expected = recorder.frames[-1]
+def lockstep(ours: gym.Env, reference: gym.Env, steps: int, seed: int) -> dict[str, int]:
+    """Plays the same random actions on both; asserts every step's outputs are identical."""
+    rng = np.random.default_rng(seed)
+    seen = {"rewards": 0, "terminated": 0, "truncated": 0}
+    out_a, out_b = ours.reset(seed=seed), reference.reset(seed=seed)
+    for _ in range(steps):
+        for a, b in zip(out_a, out_b, strict=True):
+            if isinstance(a, np.ndarray):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+            else:
+                assert a == b and type(a) is type(b)
+        if len(out_a) == 5 and (out_a[2] or out_a[3]):
+            seen["terminated" if out_a[2] else "truncated"] += 1
+            out_a, out_b = ours.reset(), reference.reset()
+            continue
+        action = int(rng.integers(ours.action_space.n))
+        out_a, out_b = ours.step(action), reference.step(action)
+        seen["rewards"] += out_a[1] != 0
+    return seen
+
+
+@pytest.mark.parametrize("frame_limit", [108_000, 401, 402, 403, 404])
+def test_max_and_skip_matches_the_naive_frame_by_frame_version(frame_limit):
+    # Small frame limits truncate the game at each position inside a 4-frame step.
+    def make(wrapper):
+        return wrapper(gym.make("BreakoutNoFrameskip-v4", max_num_frames_per_episode=frame_limit), skip=4)
+
+    seen = lockstep(make(MaxAndSkipEnv), make(ReferenceMaxAndSkip), 700, seed=frame_limit)
+    assert seen["rewards"] > 0
+    if frame_limit == 108_000:
+        assert seen["terminated"] >= 1  # random Breakout loses all 5 lives in ~200 steps
     else:
-        expected = np.maximum(recorder.frames[-2], recorder.frames[-1])
-    assert np.array_equal(obs, expected)
+        assert seen["truncated"] >= 5
+
+
+def test_max_and_skip_returns_max_of_last_two_frames():
+    env = MaxAndSkipEnv(raw("PongNoFrameskip-v4"), skip=4)
+    twin = raw("PongNoFrameskip-v4")
+    env.reset(seed=0)
+    twin.reset(seed=0)
+    for action in [2, 3, 2, 2, 1, 3]:
+        obs, *_ = env.step(action)
+        frames = [twin.step(action)[0] for _ in range(4)]
+        assert obs.shape == (210, 160, 3) and obs.dtype == np.uint8
+        assert np.array_equal(obs, np.maximum(frames[2], frames[3]))
+
+
+@pytest.mark.parametrize("frame_limit", [5, 7])
+def test_max_and_skip_stops_where_the_game_ends(frame_limit):
+    env = MaxAndSkipEnv(gym.make("BreakoutNoFrameskip-v4", max_num_frames_per_episode=frame_limit))
+    twin = raw("BreakoutNoFrameskip-v4")
+    env.reset(seed=0)
+    twin.reset(seed=0)
+    env.step(1)
+    obs, _, terminated, truncated, info = env.step(1)
+    assert truncated and not terminated
+    assert info["episode_frame_number"] == frame_limit
+    frames = [twin.step(1)[0] for _ in range(frame_limit)]
+    assert np.array_equal(obs, frames[-1])  # the frame the game ended on, alone
+
+
+def test_max_and_skip_refuses_what_it_would_bypass():
+    with pytest.raises(TypeError, match="would skip Recorder.step; put that wrapper above MaxAndSkipEnv"):
+        MaxAndSkipEnv(Recorder(raw("PongNoFrameskip-v4")))
+    with pytest.raises(TypeError, match="frameskip=1"):
+        MaxAndSkipEnv(raw("ALE/Pong-v5"))
+    with pytest.raises(TypeError, match="ale_py Atari env"):
+        MaxAndSkipEnv(gym.make("CartPole-v1"))
+    MaxAndSkipEnv(NoopResetEnv(raw("PongNoFrameskip-v4")))  # reset-only wrappers are fine
 
 
 # --- EpisodicLifeEnv -------------------------------------------------------------
@@ -224,8 +280,8 @@ def test_fire_reset_is_applied_only_to_games_with_fire():
 
 
 def clipped_vs_raw(env_id: str, steps: int) -> list[tuple[float, float]]:
-    recorder = Recorder(raw(env_id))
-    env = ClipRewardEnv(MaxAndSkipEnv(recorder))
+    recorder = Recorder(MaxAndSkipEnv(raw(env_id)))
+    env = ClipRewardEnv(recorder)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     pairs = []
@@ -314,9 +370,9 @@ def test_wrapper_order():
         WarpFrame,
         FireResetEnv,
         EpisodicLifeEnv,
+        EpisodeStats,
         MaxAndSkipEnv,
         NoopResetEnv,
-        EpisodeStats,
     ]
     assert chain[-1] is ale_py.env.AtariEnv
     chain = wrapper_chain(make_atari_env("BreakoutNoFrameskip-v4", episodic_life=False, clip_reward=False))
@@ -385,7 +441,8 @@ def test_list_atari_env_ids():
 def test_episode_info_only_at_real_game_over_with_raw_return(env_id, lives):
     env = make_atari_env(env_id, seed=1)
     stats = find_wrapper(env, EpisodeStats)
-    recorder = Recorder(stats.env)  # sees every raw frame of the game
+    noops = find_wrapper(env, NoopResetEnv)
+    recorder = Recorder(stats.env)  # sees every agent step of the game, raw rewards
     stats.env = recorder
 
     env.reset(seed=1)
@@ -408,8 +465,11 @@ def test_episode_info_only_at_real_game_over_with_raw_return(env_id, lives):
     assert env.unwrapped.ale.game_over()
     episode = info["episode"]
     assert isinstance(episode["r"], float) and isinstance(episode["l"], int)
-    assert episode["r"] == sum(recorder.rewards) > 0
-    assert episode["l"] == len(recorder.rewards) == info["episode_frame_number"]
+    assert episode["r"] == sum(recorder.rewards) > 0  # no-ops score nothing in these games
+    assert episode["l"] == info["episode_frame_number"] == env.unwrapped.ale.getEpisodeFrameNumber()
+    # Every agent step is 4 frames, except the last, which the game over may cut short.
+    most = noops.last_noops + 4 * len(recorder.rewards)
+    assert most - 3 <= episode["l"] <= most
     assert set(clipped_rewards) <= {-1.0, 0.0, 1.0}
     if env_id.startswith("SpaceInvaders"):
         assert episode["r"] > sum(clipped_rewards)  # the return is not clipped
@@ -417,5 +477,35 @@ def test_episode_info_only_at_real_game_over_with_raw_return(env_id, lives):
     env.reset()
     assert recorder.resets == 2 and env.unwrapped.ale.lives() == lives
     # Counters restarted: only the reset's no-op and FIRE frames are counted.
-    assert stats.episode_frames == len(recorder.rewards) > 0
+    assert stats.episode_frames == noops.last_noops + 4 * len(recorder.rewards) > 0
     assert stats.episode_return == sum(recorder.rewards)
+
+
+def test_episode_return_counts_what_the_reset_noops_scored():
+    env = make_atari_env("SkiingNoFrameskip-v4", seed=0)  # Skiing scores -1 per frame or so
+    _, info = env.reset(seed=0)
+    stats = find_wrapper(env, EpisodeStats)
+    assert info["noop_reward"] < 0
+    assert stats.episode_return == info["noop_reward"]
+    assert stats.episode_frames == find_wrapper(env, NoopResetEnv).last_noops == info["episode_frame_number"]
+
+
+def reference_atari_env(env_id: str, frame_limit: int) -> gym.Env:
+    """make_atari_env's pipeline built the naive way: frame-by-frame steps, stats under everything."""
+    env = EpisodeStats(gym.make(env_id, max_num_frames_per_episode=frame_limit))
+    env = ReferenceMaxAndSkip(NoopResetEnv(env, noop_max=30), skip=4)
+    env = FireResetEnv(EpisodicLifeEnv(env))
+    return FrameStack(ClipRewardEnv(WarpFrame(env)), k=4)
+
+
+@pytest.mark.parametrize("frame_limit", [108_000, 503])
+def test_make_atari_env_matches_the_naive_pipeline(frame_limit, monkeypatch):
+    real_make = gym.make
+    monkeypatch.setattr(gym, "make", lambda *a, **kw: real_make(*a, max_num_frames_per_episode=frame_limit, **kw))
+    ours = make_atari_env("BreakoutNoFrameskip-v4", seed=3)
+    monkeypatch.undo()
+    reference = reference_atari_env("BreakoutNoFrameskip-v4", frame_limit)
+    seen = lockstep(ours, reference, 1500, seed=3)
+    assert seen["rewards"] > 0 and seen["terminated"] > 5  # life losses and game overs
+    if frame_limit < 108_000:
+        assert seen["truncated"] >= 3

@@ -83,6 +83,15 @@ def test_atari_resume_restores_buffer_and_weights(tmp_path):
             assert torch.equal(value, c[key]), key
         elif key != "rng":
             assert value == c[key], key
+    # An env state from differently built wrappers (an older layer order) stops the resume in one line.
+    saved["env"]["wrappers"][5], saved["env"]["wrappers"][6] = saved["env"]["wrappers"][6], saved["env"]["wrappers"][5]
+    save_checkpoint(tmp_path / "old.pt", saved)
+    old = run("algos/dqn_atari.py", "--resume", str(tmp_path / "old.pt"), "--run-name", "d")
+    assert old.returncode == 2
+    assert old.stderr.strip().splitlines() == [f"error: {tmp_path / 'old.pt'} holds the env state of differently "
+                                               "built wrappers (an older dqn version?); resume it with the version "
+                                               "that wrote it"]
+    assert not (tmp_path / "d").exists()
 
 
 def test_kill_9_then_resume_loses_at_most_one_checkpoint_interval(tmp_path):
