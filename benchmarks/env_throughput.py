@@ -13,6 +13,11 @@ Agent steps per second (each is 4 emulator frames), single process, one core:
 - raw: ``ALE/<Game>-v5`` with its native ``frameskip=4`` and no sticky actions, RGB observations
   and no preprocessing at all: the ceiling.
 
+Then the floor: what the preprocessing itself costs per agent step, timed on a real frame (the
+second screen fetch for the max, the max, grayscale, the 84x84 area resize, the stack copy). Added
+to the raw step, it gives the most any pipeline with this exact preprocessing could reach, even
+with no Python overhead at all: ``best possible / raw``.
+
 Writes ``benchmarks/results/env_throughput.json``.
 """
 
@@ -26,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import ale_py
+import cv2
 import gymnasium as gym
 import numpy as np
 import tyro
@@ -96,6 +102,32 @@ def pipelines(game: str):
     yield "raw", lambda steps: gym_loop(gym.make(f"ALE/{game}-v5", frameskip=4, repeat_action_probability=0.0), steps)
 
 
+def per_call_us(fn, calls: int = 5000) -> float:
+    fn()
+    start = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    return (time.perf_counter() - start) / calls * 1e6
+
+
+def preprocessing_us(game: str) -> dict[str, float]:
+    """Microseconds per agent step that the preprocessing adds on top of a raw v5 step."""
+    env = gym.make(f"{game}NoFrameskip-v4")
+    env.reset(seed=0)
+    for _ in range(300):  # a frame from the middle of play, not the title screen
+        env.step(int(env.action_space.sample()))
+    ale, a, b = env.unwrapped.ale, env.unwrapped.ale.getScreenRGB(), env.unwrapped.ale.getScreenRGB()
+    gray = cv2.cvtColor(np.maximum(a, b), cv2.COLOR_RGB2GRAY)
+    small = np.zeros((4, 84, 84), np.uint8)
+    return {
+        "second_screen_fetch": per_call_us(lambda: ale.getScreenRGB(b)),
+        "max_of_two_frames": per_call_us(lambda: np.maximum(a, b)),
+        "grayscale": per_call_us(lambda: cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)),
+        "area_resize_84": per_call_us(lambda: cv2.resize(gray, (84, 84), interpolation=cv2.INTER_AREA)),
+        "stack_copy": per_call_us(lambda: np.concatenate((small[1:], small[:1]))),
+    }
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -112,7 +144,19 @@ if __name__ == "__main__":
         ratio = f"{r['ours'] / r['sb3']:.2f}x" if "sb3" in r else "-"
         print(f"| {game} | {r['ours']} | {r.get('sb3', '-')} | {r['gymnasium']} | {r['raw']} | {ratio} | "
               f"{r['ours'] / r['raw']:.0%} |")
+    floors = []
+    print("\n| game | raw step (us) | + preprocessing (us) | best possible / raw | ours / raw |")
+    print("|---|---|---|---|---|")
+    for game in args.games:
+        r = {row["pipeline"]: row["agent_steps_per_s"] for row in rows if row["game"] == game}
+        costs = preprocessing_us(game)
+        raw_us, extra_us = 1e6 / r["raw"], sum(costs.values())
+        best = raw_us / (raw_us + extra_us)
+        floors.append({"game": game, "raw_step_us": round(raw_us, 1), "preprocessing_us": {
+            k: round(v, 1) for k, v in costs.items()}, "best_possible_over_raw": round(best, 3)})
+        print(f"| {game} | {raw_us:.0f} | {extra_us:.0f} ({', '.join(f'{k} {v:.0f}' for k, v in costs.items())}) | "
+              f"{best:.0%} | {r['ours'] / r['raw']:.0%} |")
     out = Path(__file__).resolve().parent / "results" / "env_throughput.json"
-    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "rows": rows},
-                              indent=2) + "\n")
+    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "rows": rows,
+                               "preprocessing_floor": floors}, indent=2) + "\n")
     print(f"\nwrote {out}")
