@@ -176,6 +176,15 @@ def test_max_and_skip_matches_the_naive_frame_by_frame_version(frame_limit):
         assert seen["truncated"] >= 5
 
 
+def test_max_and_skip_on_grayscale_frames():
+    def make(wrapper):
+        return wrapper(gym.make("PongNoFrameskip-v4", obs_type="grayscale"), skip=4)
+
+    ours = make(MaxAndSkipEnv)
+    assert ours.reset(seed=0)[0].shape == (210, 160)
+    assert lockstep(ours, make(ReferenceMaxAndSkip), 300, seed=0)["rewards"] > 0
+
+
 def test_max_and_skip_returns_max_of_last_two_frames():
     env = MaxAndSkipEnv(raw("PongNoFrameskip-v4"), skip=4)
     twin = raw("PongNoFrameskip-v4")
