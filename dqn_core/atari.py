@@ -166,12 +166,13 @@ class MaxAndSkipEnv(gym.Wrapper):
         _check_drives_emulator(env)
         self.skip = skip
         self._frames = np.zeros((2, *env.observation_space.shape), dtype=np.uint8)
+        base = env.unwrapped
+        self._ale, self._ale_actions = base.ale, base._action_set
+        self._grab = base.ale.getScreenRGB if base._obs_type == "rgb" else base.ale.getScreenGrayscale
 
     def step(self, action: int) -> Step:
         # Straight to the emulator: the env's own step would fetch a screen for every frame.
-        base = self.unwrapped
-        ale, ale_action = base.ale, base._action_set[action]
-        grab = ale.getScreenRGB if base._obs_type == "rgb" else ale.getScreenGrayscale
+        ale, ale_action, grab = self._ale, self._ale_actions[action], self._grab
         total_reward = 0.0
         grabbed = 0
         for frame in range(self.skip):
