@@ -15,19 +15,19 @@ What each wrapper guarantees:
 - ``MaxAndSkipEnv(env, skip=4)``: one agent step plays the action for ``skip`` emulator
   frames, sums the rewards and returns the pixel-wise max of the last two frames (Atari
   sprites flicker between frames). If the game ends (or hits its frame limit) before the
-  last frame, it stops there and returns that frame. It calls the ALE itself and fetches
-  only the screens it uses, so only step-free wrappers (``NoopResetEnv``, gymnasium's
-  checkers) may sit between it and the ALE env; it raises ``TypeError`` otherwise. Its
-  info holds the ALE env's keys (``lives``, ``episode_frame_number``, ``frame_number``).
-- ``EpisodeStats(env)``: when the *real* game ends (terminated or truncated by the
-  emulator), that step's info carries ``info["episode"] = {"r": float, "l": int}``: the
-  raw, unclipped return of the whole game (all lives, the reset's no-ops included) and
-  its number of emulator frames. It sits under the life-loss and clipping wrappers, so
-  they never touch these numbers; the outer wrappers pass that info dict through
-  unchanged. On envs without a frame count (classic control) ``l`` counts steps.
+  last frame, it stops there and returns that frame. Its info holds the ALE env's keys
+  (``lives``, ``episode_frame_number``, ``frame_number``). It calls the ALE itself and
+  fetches only the two screens it uses, which needs two private attributes of ale_py's
+  ``AtariEnv`` (``_action_set``, ``_obs_type``; ale-py 0.9 to 0.12 have them, and the tests
+  run it on the installed one). When they are missing, or a layer between it and the ALE env
+  steps (it would be bypassed), it falls back to the env's public ``step``, frame by frame:
+  slower, the same result (a test checks both paths agree). ``direct`` says which path runs.
+- ``EpisodeStats`` (from ``dqn_core.envs``): ``info["episode"]`` with the raw return of the
+  whole game (all lives, the reset's no-ops included) and its number of emulator frames. It
+  sits under the life-loss and clipping wrappers, so they never touch these numbers.
 - ``EpisodicLifeEnv(env)``: losing a life returns ``terminated=True`` (a learning signal),
   but the game goes on: ``reset()`` then only takes one NOOP step. It truly resets the
-  game when it is really over (``was_real_done``) or when a seed is passed.
+  game when it is really over, when a seed is passed, or after ``new_game()``.
 - ``FireResetEnv(env)``: after reset, presses FIRE (action 1) then action 2, as the usual
   DQN wrappers do; games such as Breakout do not start until FIRE is pressed.
 - ``ClipRewardEnv(env)``: reward becomes its sign, a float in ``{-1.0, 0.0, 1.0}``.
@@ -55,11 +55,13 @@ preprocessing was validated with. Both families end the game at 108,000 emulator
 Seeding: ``make_atari_env(..., seed=s)`` only seeds ``action_space`` and
 ``observation_space``. The caller must pass the seed to the first reset,
 ``env.reset(seed=s)``, which seeds the emulator and the no-op draws.
+
+Every wrapper records its constructor arguments, so ``gym.make(env.spec)`` rebuilds the same
+chain and ``gymnasium.utils.env_checker.check_env`` passes (a test runs it on v4 and v5 ids).
 """
 
 from __future__ import annotations
 
-import difflib
 import re
 from typing import Any, SupportsFloat
 
@@ -68,14 +70,15 @@ import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
 
+from dqn_core.envs import EpisodeStats, Info, Step, did_you_mean, seed_spaces, wrapper_chain
 from dqn_core.errors import UsageError
 
 ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no version banner on every env
 
 __all__ = [
     "ClipRewardEnv",
-    "EpisodeStats",
     "EpisodicLifeEnv",
     "FireResetEnv",
     "FrameStack",
@@ -84,44 +87,17 @@ __all__ = [
     "WarpFrame",
     "list_atari_env_ids",
     "make_atari_env",
-    "wrapper_chain",
 ]
-
-Info = dict[str, Any]
-Step = tuple[np.ndarray, SupportsFloat, bool, bool, Info]
 
 LIST_ENVS_HINT = "list ids with: python scripts/list_envs.py"
 
 
-class EpisodeStats(gym.Wrapper):
-    """Adds ``info["episode"] = {"r", "l"}`` (raw return, length) when the game ends."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.episode_return = 0.0
-        self.episode_frames = 0
-
-    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        self.episode_return = float(info.get("noop_reward", 0.0))
-        self.episode_frames = int(info.get("episode_frame_number", 0))
-        return obs, info
-
-    def step(self, action: int) -> Step:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.episode_return += float(reward)
-        # Atari reports the emulator's frame count; other envs count steps.
-        self.episode_frames = int(info.get("episode_frame_number", self.episode_frames + 1))
-        if terminated or truncated:
-            info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
-        return obs, reward, terminated, truncated, info
-
-
-class NoopResetEnv(gym.Wrapper):
+class NoopResetEnv(gym.Wrapper, RecordConstructorArgs):
     """After each reset, takes a random number of NOOPs in ``[1, noop_max]``."""
 
     def __init__(self, env: gym.Env, noop_max: int = 30) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self, noop_max=noop_max)
+        gym.Wrapper.__init__(self, env)
         assert noop_max >= 1
         assert env.unwrapped.get_action_meanings()[0] == "NOOP"
         self.noop_max = noop_max
@@ -142,37 +118,52 @@ class NoopResetEnv(gym.Wrapper):
         return obs, {**info, "noop_reward": noop_reward}
 
 
-def _check_drives_emulator(env: gym.Env) -> None:
-    """MaxAndSkipEnv calls the ALE itself: anything between it and the ALE env must not step."""
+def _emulator(env: gym.Env) -> tuple[Any, np.ndarray, Any] | None:
+    """(ALE, action table, screen getter) when MaxAndSkipEnv may call the emulator itself, else None.
+
+    That needs ale_py's private ``_action_set`` and ``_obs_type`` (ale-py 0.9 to 0.12 have them)
+    and no layer between MaxAndSkipEnv and the ALE env that steps (it would be bypassed)."""
     base = env.unwrapped
-    if not isinstance(base, ale_py.env.AtariEnv) or base.continuous or base._obs_type not in ("rgb", "grayscale"):
-        raise TypeError(f"MaxAndSkipEnv needs a discrete ale_py Atari env with rgb or grayscale frames, got {base}")
-    if base._frameskip != 1:
-        raise TypeError(f"MaxAndSkipEnv does the frame skipping; make the env with frameskip=1, "
-                        f"not {base._frameskip!r}")
+    action_set, obs_type = getattr(base, "_action_set", None), getattr(base, "_obs_type", None)
+    if action_set is None or obs_type not in ("rgb", "grayscale"):
+        return None
     for layer in wrapper_chain(env)[:-1]:
         passive = isinstance(layer, (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker))
         if not passive and type(layer).step is not gym.Wrapper.step:
-            raise TypeError(f"MaxAndSkipEnv steps the emulator directly and would skip {type(layer).__name__}.step; "
-                            "put that wrapper above MaxAndSkipEnv")
+            return None
+    return base.ale, action_set, base.ale.getScreenRGB if obs_type == "rgb" else base.ale.getScreenGrayscale
 
 
-class MaxAndSkipEnv(gym.Wrapper):
+class MaxAndSkipEnv(gym.Wrapper, RecordConstructorArgs):
     """Plays each action for ``skip`` emulator frames; returns the max of the last two frames."""
 
     def __init__(self, env: gym.Env, skip: int = 4) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self, skip=skip)
+        gym.Wrapper.__init__(self, env)
         assert skip >= 1
-        _check_drives_emulator(env)
-        self.skip = skip
-        self._frames = np.zeros((2, *env.observation_space.shape), dtype=np.uint8)
         base = env.unwrapped
-        self._ale, self._ale_actions = base.ale, base._action_set
-        self._grab = base.ale.getScreenRGB if base._obs_type == "rgb" else base.ale.getScreenGrayscale
+        space = env.observation_space
+        if not isinstance(base, ale_py.env.AtariEnv) or not isinstance(env.action_space, spaces.Discrete) \
+                or not (isinstance(space, spaces.Box) and space.dtype == np.uint8 and len(space.shape) >= 2):
+            raise TypeError(f"MaxAndSkipEnv needs a discrete ale_py Atari env with rgb or grayscale frames, got {base}")
+        if getattr(base, "_frameskip", 1) != 1:
+            raise TypeError(f"MaxAndSkipEnv does the frame skipping; make the env with frameskip=1, "
+                            f"not {base._frameskip!r}")
+        self.skip = skip
+        self._frames = np.zeros((2, *space.shape), dtype=np.uint8)
+        self._emulator = _emulator(env)
+
+    @property
+    def direct(self) -> bool:
+        """True when it calls the emulator itself; False: through the env's public step, frame by frame."""
+        return self._emulator is not None
 
     def step(self, action: int) -> Step:
+        if self._emulator is None:
+            return self._public_step(action)
         # Straight to the emulator: the env's own step would fetch a screen for every frame.
-        ale, ale_action, grab = self._ale, self._ale_actions[action], self._grab
+        ale, action_set, grab = self._emulator
+        ale_action = action_set[action]
         total_reward = 0.0
         grabbed = 0
         for frame in range(self.skip):
@@ -188,12 +179,26 @@ class MaxAndSkipEnv(gym.Wrapper):
                 "frame_number": ale.getFrameNumber()}
         return obs, total_reward, ale.game_over(with_truncation=False), ale.game_truncated(), info
 
+    def _public_step(self, action: int) -> Step:
+        """The same step through ``env.step``: slower (a screen per frame), the same result."""
+        total_reward = 0.0
+        for frame in range(self.skip):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total_reward += float(reward)
+            if (terminated or truncated) and frame < self.skip - 1:
+                return obs, total_reward, terminated, truncated, info  # the frame it ended on, alone
+            if frame == self.skip - 2:
+                self._frames[0] = obs
+        obs = np.maximum(self._frames[0], obs) if self.skip > 1 else obs
+        return obs, total_reward, terminated, truncated, info
 
-class EpisodicLifeEnv(gym.Wrapper):
+
+class EpisodicLifeEnv(gym.Wrapper, RecordConstructorArgs):
     """Signals ``terminated=True`` on life loss; only resets the game when it is over."""
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
         self.lives = 0
         self.was_real_done = True
 
@@ -219,12 +224,17 @@ class EpisodicLifeEnv(gym.Wrapper):
         self.lives = self.unwrapped.ale.lives()
         return obs, info
 
+    def new_game(self) -> None:
+        """Make the next ``reset()`` start a new game, even if lives are left (see ``envs.start_new_game``)."""
+        self.was_real_done = True
 
-class FireResetEnv(gym.Wrapper):
+
+class FireResetEnv(gym.Wrapper, RecordConstructorArgs):
     """After reset, presses FIRE (action 1) then action 2 to start the game."""
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
         meanings = env.unwrapped.get_action_meanings()
         assert len(meanings) >= 3 and meanings[1] == "FIRE"
 
@@ -237,18 +247,23 @@ class FireResetEnv(gym.Wrapper):
         return obs, info
 
 
-class ClipRewardEnv(gym.RewardWrapper):
+class ClipRewardEnv(gym.RewardWrapper, RecordConstructorArgs):
     """Replaces the reward by its sign: -1.0, 0.0 or 1.0."""
+
+    def __init__(self, env: gym.Env) -> None:
+        RecordConstructorArgs.__init__(self)
+        gym.RewardWrapper.__init__(self, env)
 
     def reward(self, reward: SupportsFloat) -> float:
         return float(np.sign(float(reward)))
 
 
-class WarpFrame(gym.ObservationWrapper):
+class WarpFrame(gym.ObservationWrapper, RecordConstructorArgs):
     """RGB frame -> grayscale, resized to ``(size, size)`` uint8 with area interpolation."""
 
     def __init__(self, env: gym.Env, size: int = 84) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self, size=size)
+        gym.ObservationWrapper.__init__(self, env)
         self.size = size
         self.observation_space = spaces.Box(low=0, high=255, shape=(size, size), dtype=np.uint8)
 
@@ -257,11 +272,12 @@ class WarpFrame(gym.ObservationWrapper):
         return cv2.resize(gray, (self.size, self.size), interpolation=cv2.INTER_AREA)
 
 
-class FrameStack(gym.Wrapper):
+class FrameStack(gym.Wrapper, RecordConstructorArgs):
     """Stacks the last ``k`` frames on a new first axis, oldest first."""
 
     def __init__(self, env: gym.Env, k: int = 4) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self, k=k)
+        gym.Wrapper.__init__(self, env)
         assert k >= 1
         space = env.observation_space
         assert isinstance(space, spaces.Box)
@@ -292,14 +308,6 @@ class FrameStack(gym.Wrapper):
         return self._stack(), reward, terminated, truncated, info
 
 
-def wrapper_chain(env: gym.Env) -> list[gym.Env]:
-    """The env and every layer under it, outermost first, the base env last."""
-    layers = [env]
-    while isinstance(layers[-1], gym.Wrapper):
-        layers.append(layers[-1].env)
-    return layers
-
-
 def list_atari_env_ids() -> list[str]:
     """All registered ``*NoFrameskip-v4`` and ``ALE/*-v5`` ids, sorted."""
     gym.register_envs(ale_py)
@@ -318,15 +326,12 @@ def _game_key(env_id: str) -> str:
 
 def _unknown_id_message(env_id: str, known: list[str]) -> str:
     # Match on the game name, then suggest an id of the family the user seems to want.
-    by_game: dict[str, list[str]] = {}
-    for known_id in known:
-        by_game.setdefault(_game_key(known_id), []).append(known_id)
-    games = difflib.get_close_matches(_game_key(env_id), list(by_game), n=1, cutoff=0.6)
     message = f"unknown Atari env id {env_id!r}; "
-    if games:
-        candidates = by_game[games[0]]
+    match = did_you_mean(env_id, known, key=_game_key)
+    if match is not None:
         want_v5 = env_id.startswith("ALE/")
-        candidates.sort(key=lambda c: c.startswith("ALE/") != want_v5)
+        candidates = sorted((k for k in known if _game_key(k) == _game_key(match)),
+                            key=lambda c: c.startswith("ALE/") != want_v5)
         message += f"did you mean {candidates[0]}? "
     return message + LIST_ENVS_HINT
 
@@ -373,7 +378,5 @@ def make_atari_env(
     if frame_stack >= 1:
         env = FrameStack(env, k=frame_stack)
 
-    if seed is not None:
-        env.action_space.seed(seed)
-        env.observation_space.seed(seed)
+    seed_spaces(env, seed)
     return env

@@ -23,14 +23,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dqn_core.atari import wrapper_chain
+from dqn_core.envs import wrapper_chain
 
 _PLAIN = (bool, int, float, str, type(None))
+_SKIPPED = {"_cached_spec"}  # gymnasium's cache of env.spec: None until someone reads the spec
 
 
 def _plain_attributes(obj: Any) -> dict[str, Any]:
     state = {}
     for name, value in vars(obj).items():
+        if name in _SKIPPED:
+            continue
         if isinstance(value, np.ndarray):
             state[name] = value.copy()
         elif isinstance(value, np.generic):

@@ -1,26 +1,121 @@
-"""Classic-control environments for the MLP files, with the checks DQN needs.
+"""The env layer every game family shares, and the vector-task builder.
 
-- ``make_classic_env(env_id, seed)``: ``gym.make(env_id)`` wrapped in ``EpisodeStats`` (so
-  ``info["episode"] = {"r", "l"}`` arrives at each episode end, as in the Atari chain), after
-  checking that the action space is ``Discrete`` and the observation is a flat ``Box`` vector.
-- ``check_discrete(env)`` / ``check_vector_obs(env)`` raise ``UsageError`` with one line naming
-  the fix; ``gym_make(env_id, **kwargs)`` turns an unknown id into such a line with close matches.
+Nothing here imports ale_py or cv2: a vector, ViZDoom or Game Boy file never loads the emulator
+of another family.
+
+- ``EpisodeStats(env)``: when a real episode ends (terminated or truncated by the env itself),
+  that step's info carries ``info["episode"] = {"r": float, "l": int}``: the raw, unclipped return
+  of the whole episode and its length. The length is the emulator's frame count when the env
+  reports one (``info["episode_frame_number"]``, as the ALE does), else the number of steps. A
+  reset's info may carry ``"noop_reward"``: what the reset's own no-op steps scored, counted in.
+  Families put it under their life-loss and reward-clipping wrappers, so those never touch it.
+- ``wrapper_chain(env)``: the env and every layer under it, outermost first, the base env last.
+- ``start_new_game(env)``: the next ``reset()`` starts a new full game, also under a wrapper that
+  ends learning episodes at life losses. Such a wrapper has a public ``new_game()`` method that
+  promises this (``dqn_core.atari.EpisodicLifeEnv`` does); other layers are left alone.
+- ``gym_make(env_id, hint="", **kwargs)``: ``gym.make`` whose failures are one line: an unknown id
+  names close matches; a missing optional dependency names the extra to install.
+- ``did_you_mean(name, known, key=None)``: the closest known name, for those lines.
+- ``check_discrete(env, env_id)`` / ``check_vector_obs(env, env_id)``: ``UsageError`` unless the
+  actions are ``Discrete`` / the observation is a flat ``Box`` vector.
+- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + those checks +
+  ``EpisodeStats``, for the MLP files. ``seed`` seeds the action and observation spaces; pass it to
+  the first ``env.reset(seed=...)`` too.
+
+Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so
+``gym.make(env.spec)`` rebuilds the same chain and gymnasium's ``check_env`` passes on it.
 """
 
 from __future__ import annotations
 
 import difflib
+import re
+from collections.abc import Callable
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.atari import EpisodeStats
 from dqn_core.errors import UsageError
 
+Info = dict[str, Any]
+Step = tuple[Any, SupportsFloat, bool, bool, Info]
 
-def gym_make(env_id: str, hint: str = "", **kwargs) -> gym.Env:
+# gymnasium entry-point module -> the extra of this project that installs what it needs
+_EXTRAS = {"gymnasium.envs.box2d": "box2d"}
+
+
+class EpisodeStats(gym.Wrapper, RecordConstructorArgs):
+    """Adds ``info["episode"] = {"r", "l"}`` (raw return, length) when the real episode ends."""
+
+    def __init__(self, env: gym.Env) -> None:
+        RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        self.episode_return = 0.0
+        self.episode_frames = 0
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[Any, Info]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.episode_return = float(info.get("noop_reward", 0.0))
+        self.episode_frames = int(info.get("episode_frame_number", 0))
+        return obs, info
+
+    def step(self, action: Any) -> Step:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.episode_return += float(reward)
+        # Atari reports the emulator's frame count; other envs count steps.
+        self.episode_frames = int(info.get("episode_frame_number", self.episode_frames + 1))
+        if terminated or truncated:
+            info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
+        return obs, reward, terminated, truncated, info
+
+
+def wrapper_chain(env: gym.Env) -> list[gym.Env]:
+    """The env and every layer under it, outermost first, the base env last."""
+    layers = [env]
+    while isinstance(layers[-1], gym.Wrapper):
+        layers.append(layers[-1].env)
+    return layers
+
+
+def episode_stats(env: gym.Env) -> EpisodeStats:
+    for layer in wrapper_chain(env):
+        if isinstance(layer, EpisodeStats):
+            return layer
+    raise TypeError("this env has no dqn_core.envs.EpisodeStats layer; build it with a make_*_env function")
+
+
+def start_new_game(env: gym.Env) -> None:
+    """Make the next ``reset()`` start a new full game (see the module docstring)."""
+    for layer in wrapper_chain(env):
+        new_game: Callable[[], None] | None = getattr(type(layer), "new_game", None)
+        if new_game is not None:
+            new_game(layer)
+
+
+def did_you_mean(name: str, known: list[str], key: Callable[[str], str] | None = None) -> str | None:
+    """The known name closest to ``name`` (compared through ``key``), or None if none is close."""
+    key = key or (lambda s: s)
+    by_key: dict[str, str] = {}
+    for k in known:
+        by_key.setdefault(key(k), k)
+    match = difflib.get_close_matches(key(name), list(by_key), n=1, cutoff=0.6)
+    return by_key[match[0]] if match else None
+
+
+def _extra_for(env_id: str) -> str | None:
+    entry = str(gym.registry[env_id].entry_point) if env_id in gym.registry else ""
+    return next((extra for module, extra in _EXTRAS.items() if entry.startswith(module)), None)
+
+
+def gym_make(env_id: str, hint: str = "", **kwargs: Any) -> gym.Env:
     try:
         return gym.make(env_id, **kwargs)
+    except gym.error.DependencyNotInstalled as err:
+        extra = _extra_for(env_id)
+        fix = f'pip install -e ".[{extra}]"' if extra else str(err).splitlines()[0]
+        raise UsageError(f"{env_id} needs a package that is not installed; install it with: {fix}") from None
     except gym.error.Error:
         if env_id in gym.registry:
             raise
@@ -37,19 +132,24 @@ def check_discrete(env: gym.Env, env_id: str) -> None:
 def check_vector_obs(env: gym.Env, env_id: str) -> None:
     space = env.observation_space
     if isinstance(space, spaces.Box) and len(space.shape) >= 2:
-        raise UsageError(
-            f"{env_id} has image observations {space.shape}; use algos/dqn_atari.py for pixels"
-        )
+        raise UsageError(f"{env_id} has image observations {space.shape}; use algos/dqn_atari.py for pixels")
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise UsageError(f"the MLP Q-network needs a flat Box observation; {env_id} has {space}")
 
 
 def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | None = None) -> gym.Env:
+    if re.search(r"^ALE/|NoFrameskip-v\d+$", env_id):  # without loading the ALE: vector files never do
+        raise UsageError(f"{env_id} is an Atari game with image observations; use algos/dqn_atari.py")
     env = gym_make(env_id, hint="; for Atari games use algos/dqn_atari.py", render_mode=render_mode)
     check_discrete(env, env_id)
     check_vector_obs(env, env_id)
     env = EpisodeStats(env)
+    seed_spaces(env, seed)
+    return env
+
+
+def seed_spaces(env: gym.Env, seed: int | None) -> None:
+    """Seed the action and observation spaces (``env.reset(seed=...)`` seeds the env itself)."""
     if seed is not None:
         env.action_space.seed(seed)
         env.observation_space.seed(seed)
-    return env

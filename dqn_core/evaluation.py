@@ -1,11 +1,14 @@
-"""Greedy (or epsilon-greedy) evaluation over full episodes.
+"""Greedy (or epsilon-greedy) evaluation over full episodes, for every env family.
 
 ``evaluate(env, q_network, episodes, ...)`` plays ``episodes`` whole games and returns their raw
-returns and lengths as read from ``EpisodeStats`` (``info["episode"]``). A life loss under
-``EpisodicLifeEnv`` ends only the learning episode: evaluation resets (which does not restart the
-game) and keeps playing until the game is really over. ``max_steps`` caps each game, counted in
-agent steps, so a policy stuck in a corner cannot hang the run; a capped game counts with what it
-scored so far. ``epsilon`` > 0 takes random actions with that probability.
+returns and lengths as read from ``dqn_core.envs.EpisodeStats`` (``info["episode"]``). A life
+loss under a life-loss wrapper ends only the learning episode: evaluation resets (which does not
+restart the game) and keeps playing until the game is really over. ``max_steps`` (>= 1) caps each
+game, counted in agent steps, so a policy stuck in a corner cannot hang the run; a capped game
+counts with what it scored so far, and the next one starts as a new game
+(``dqn_core.envs.start_new_game``). ``epsilon`` > 0 takes random actions with that probability.
+
+``greedy_action(q_network, obs, device)`` is the argmax action for one observation.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dqn_core.atari import EpisodeStats, EpisodicLifeEnv, wrapper_chain
+from dqn_core.envs import episode_stats, start_new_game
 
 
 class EvalResult(NamedTuple):
@@ -36,20 +39,6 @@ class EvalResult(NamedTuple):
         return float(np.mean(self.lengths))
 
 
-def episode_stats(env: gym.Env) -> EpisodeStats:
-    for layer in wrapper_chain(env):
-        if isinstance(layer, EpisodeStats):
-            return layer
-    raise TypeError("evaluate() needs an env wrapped in dqn_core.atari.EpisodeStats")
-
-
-def _end_game(env: gym.Env) -> None:
-    """Make the next reset a real one even under EpisodicLifeEnv."""
-    for layer in wrapper_chain(env):
-        if isinstance(layer, EpisodicLifeEnv):
-            layer.was_real_done = True
-
-
 def greedy_action(q_network: torch.nn.Module, obs: np.ndarray, device: torch.device) -> int:
     with torch.no_grad():
         q_values = q_network(torch.from_numpy(np.asarray(obs)).to(device).unsqueeze(0))
@@ -65,6 +54,8 @@ def evaluate(
     max_steps: int = 108_000,
     seed: int | None = None,
 ) -> EvalResult:
+    if episodes < 1 or max_steps < 1:
+        raise ValueError(f"evaluate needs episodes >= 1 and max_steps >= 1, got {episodes} and {max_steps}")
     stats = episode_stats(env)
     rng = np.random.default_rng(seed)
     returns: list[float] = []
@@ -89,7 +80,7 @@ def evaluate(
         else:  # capped: count what the game scored so far, then force a real restart
             returns.append(stats.episode_return)
             lengths.append(stats.episode_frames)
-            _end_game(env)
+            start_new_game(env)
         obs, _ = env.reset()
     q_network.train(was_training)
     return EvalResult(returns, lengths)

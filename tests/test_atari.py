@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import dqn_core.atari
 from dqn_core.atari import (
     ClipRewardEnv,
-    EpisodeStats,
     EpisodicLifeEnv,
     FireResetEnv,
     FrameStack,
@@ -22,6 +22,7 @@ from dqn_core.atari import (
     list_atari_env_ids,
     make_atari_env,
 )
+from dqn_core.envs import EpisodeStats
 
 gym.register_envs(ale_py)
 
@@ -211,14 +212,39 @@ def test_max_and_skip_stops_where_the_game_ends(frame_limit):
     assert np.array_equal(obs, frames[-1])  # the frame the game ended on, alone
 
 
-def test_max_and_skip_refuses_what_it_would_bypass():
-    with pytest.raises(TypeError, match="would skip Recorder.step; put that wrapper above MaxAndSkipEnv"):
-        MaxAndSkipEnv(Recorder(raw("PongNoFrameskip-v4")))
+def test_max_and_skip_refuses_envs_it_cannot_skip_frames_of():
     with pytest.raises(TypeError, match="frameskip=1"):
         MaxAndSkipEnv(raw("ALE/Pong-v5"))
     with pytest.raises(TypeError, match="ale_py Atari env"):
         MaxAndSkipEnv(gym.make("CartPole-v1"))
-    MaxAndSkipEnv(NoopResetEnv(raw("PongNoFrameskip-v4")))  # reset-only wrappers are fine
+    with pytest.raises(TypeError, match="rgb or grayscale frames"):
+        MaxAndSkipEnv(gym.make("PongNoFrameskip-v4", obs_type="ram"))
+
+
+def test_max_and_skip_calls_the_emulator_only_where_nothing_would_be_bypassed():
+    assert MaxAndSkipEnv(raw("PongNoFrameskip-v4")).direct
+    assert MaxAndSkipEnv(NoopResetEnv(raw("PongNoFrameskip-v4"))).direct  # reset-only wrappers are fine
+    recorder = Recorder(raw("PongNoFrameskip-v4"))
+    env = MaxAndSkipEnv(recorder)  # a wrapper that steps: the public path, so it sees every frame
+    assert not env.direct
+    env.reset(seed=0)
+    for action in (2, 3, 0):
+        env.step(action)
+    assert recorder.actions == [2] * 4 + [3] * 4 + [0] * 4
+
+
+@pytest.mark.parametrize("frame_limit", [108_000, 401, 402, 403, 404])
+def test_max_and_skip_public_step_equals_the_direct_one(frame_limit, monkeypatch):
+    """The fallback for an ale-py without the private attributes the direct path reads."""
+    def make():
+        return MaxAndSkipEnv(gym.make("BreakoutNoFrameskip-v4", max_num_frames_per_episode=frame_limit), skip=4)
+
+    direct = make()
+    monkeypatch.setattr(dqn_core.atari, "_emulator", lambda env: None)
+    public = make()
+    assert direct.direct and not public.direct
+    seen = lockstep(public, direct, 700, seed=frame_limit)
+    assert seen["rewards"] > 0 and seen["terminated" if frame_limit == 108_000 else "truncated"] >= 1
 
 
 # --- EpisodicLifeEnv -------------------------------------------------------------
@@ -372,7 +398,7 @@ def test_frame_stack_repeats_first_frame_shifts_and_never_aliases():
 
 def test_wrapper_order():
     chain = wrapper_chain(make_atari_env("BreakoutNoFrameskip-v4"))
-    ours = [t for t in chain if t.__module__ == "dqn_core.atari"]
+    ours = [t for t in chain if t.__module__.startswith("dqn_core.")]
     assert ours == [
         FrameStack,
         ClipRewardEnv,
