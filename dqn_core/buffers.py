@@ -22,16 +22,34 @@ the reset. Only ``terminated`` should mask the bootstrap.
     the ring (when short episodes use up the spare frames, the oldest transitions are dropped);
   * at 84x84 with stack 4 it uses under 7,200 bytes per transition (``nbytes``), about one frame.
 
-``state_dict()`` / ``load_state_dict()`` use only numpy arrays and plain Python numbers, so a buffer
-can be saved with ``torch.save`` and loaded back with ``torch.load(weights_only=True)``.
+Memory: before allocating, each buffer computes the bytes it will hold (``memory_needed``) and
+compares them with the memory this machine has available (``available_memory``: Linux's
+MemAvailable, capped by a cgroup limit; no check where neither can be read). Too large is one
+``UsageError`` line with the bytes needed, the bytes available and the largest ``--buffer-size``
+that fits, instead of a run the OOM killer stops hours later, when the ring has filled.
+
+``end_episode()`` marks the newest transition as cut off (truncated) if its episode was still
+going: a resumed run whose env could not be restored starts a new episode after it.
+
+Saving: ``state_dict()`` holds only numpy arrays and plain Python numbers (the random generator's
+state included). ``dqn_core.checkpoint.save_checkpoint`` stores those arrays as tensors, so
+``dqn_core.checkpoint.load_checkpoint`` (``torch.load(weights_only=True)``) reads the file back, and
+``load_state_dict`` takes either the arrays or those tensors. A plain ``torch.save`` of the state
+dict would pickle numpy arrays, which ``weights_only=True`` refuses.
 """
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+
+from dqn_core.errors import UsageError
+
+RESERVED_BYTES = 512 * 2**20  # left for the networks, the envs and torch itself
 
 
 class Batch(NamedTuple):
@@ -43,11 +61,49 @@ class Batch(NamedTuple):
     truncated: torch.Tensor
 
 
+def available_memory() -> int | None:
+    """Bytes this process can still get: MemAvailable, capped by a cgroup v2 limit; None if unknown."""
+    available = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                available = int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit != "max" and available is not None:
+            used = int(Path("/sys/fs/cgroup/memory.current").read_text())
+            available = min(available, int(limit) - used)
+    except (OSError, ValueError):
+        pass
+    return available
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:,.2f} GB"
+
+
+def check_memory(capacity: int, memory_needed: Any) -> None:
+    """UsageError unless ``memory_needed(capacity)`` bytes fit in the available memory."""
+    need, available = memory_needed(capacity), available_memory()
+    if available is None or need <= available - RESERVED_BYTES:
+        return
+    budget = available - RESERVED_BYTES
+    fits = max(0, math.floor(capacity * budget / need))
+    while fits > 0 and memory_needed(fits) > budget:
+        fits = int(fits * 0.99)
+    advice = f"the largest --buffer-size that fits is {fits:,}" if fits > 0 else "free some memory first"
+    raise UsageError(f"a replay buffer of {capacity:,} transitions needs {_gb(need)}, but this machine has "
+                     f"{_gb(available)} available ({_gb(RESERVED_BYTES)} kept for the rest of the run); {advice}")
+
+
 class _Ring:
     """What both buffers share: per-transition scalars, the cursor, sampling and (de)serialization."""
 
     _array_names: tuple[str, ...] = ("actions", "rewards", "terminated", "truncated")
     _scalar_names: tuple[str, ...] = ("cursor", "size")
+    SCALAR_BYTES = 4 + 4 + 1 + 1  # action (int32), reward (float32), terminated, truncated
 
     def __init__(self, capacity: int, device: str | torch.device = "cpu", seed: int | None = None):
         if capacity < 1:
@@ -74,6 +130,13 @@ class _Ring:
         self.cursor = (slot + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         return slot
+
+    def end_episode(self) -> None:
+        """Mark the newest transition truncated if its episode had not ended (see the module docstring)."""
+        if self.size:
+            newest = (self.cursor - 1) % self.capacity
+            if not self.terminated[newest]:
+                self.truncated[newest] = True
 
     def valid_indices(self) -> np.ndarray:
         """Slots that may be sampled, oldest first."""
@@ -110,8 +173,9 @@ class _Ring:
         raise NotImplementedError
 
     def _to_torch(self, array: np.ndarray) -> torch.Tensor:
-        # from_numpy shares memory with the freshly gathered array: no extra copy on CPU.
-        return torch.from_numpy(array).to(self.device, non_blocking=True)
+        # from_numpy shares memory with the freshly gathered array: no copy at all on the CPU. Elsewhere a plain
+        # (blocking) copy: a non-blocking one from pageable memory is not safe on every device.
+        return torch.from_numpy(array).to(self.device)
 
     @property
     def nbytes(self) -> int:
@@ -129,13 +193,15 @@ class _Ring:
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {self.capacity}")
         for name in self._array_names:
-            mine, theirs = getattr(self, name), np.asarray(state[name])
+            theirs = state[name]
+            theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
+            mine = getattr(self, name)
             if mine.shape != theirs.shape or mine.dtype != theirs.dtype:
                 raise ValueError(
                     f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
                     f"expected {mine.dtype}{list(mine.shape)}"
                 )
-            mine[...] = theirs
+            mine[...] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
         for name in self._scalar_names:
             setattr(self, name, int(state[name]))
         self.rng.bit_generator.state = state["rng"]
@@ -154,9 +220,15 @@ class ReplayBuffer(_Ring):
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ):
+        check_memory(capacity, lambda c: self.memory_needed(c, obs_shape, obs_dtype))
         super().__init__(capacity, device, seed)
         self.obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
         self.next_obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
+
+    @staticmethod
+    def memory_needed(capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.dtype | type = np.float32) -> int:
+        obs_bytes = math.prod(obs_shape) * np.dtype(obs_dtype).itemsize
+        return capacity * (2 * obs_bytes + _Ring.SCALAR_BYTES)
 
     def add(self, obs, next_obs, action: int, reward: float, terminated: bool, truncated: bool) -> None:
         self.obs[self.cursor] = obs
@@ -168,10 +240,17 @@ class ReplayBuffer(_Ring):
 
 
 class FrameReplayBuffer(_Ring):
-    """Stores each frame once; rebuilds the obs and next_obs frame stacks at sample time."""
+    """Stores each frame once; rebuilds the obs and next_obs frame stacks at sample time.
 
-    _array_names = _Ring._array_names + ("frames", "obs_frame", "history")
-    _scalar_names = _Ring._scalar_names + ("frames_written", "continuing")
+    Every frame written gets a global number (0, 1, 2, ...) and lives in ring slot
+    ``number % n_frames``. A transition stores the number of its obs's newest frame
+    (``newest_frame``; next_obs's newest frame is always the one after it) and how many earlier
+    frames of the same episode its obs stack reaches back to (``frames_back``, 0 to stack - 1);
+    its stack repeats the episode's first frame for the slots before that.
+    """
+
+    _array_names = _Ring._array_names + ("frames", "newest_frame", "frames_back")
+    _scalar_names = _Ring._scalar_names + ("frames_written", "in_episode")
 
     def __init__(
         self,
@@ -181,23 +260,31 @@ class FrameReplayBuffer(_Ring):
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ):
+        if not 1 <= stack <= 256:
+            raise ValueError(f"frame stack must be in [1, 256], got {stack}")
+        check_memory(capacity, lambda c: self.memory_needed(c, frame_shape, stack))
         super().__init__(capacity, device, seed)
-        if stack < 1:
-            raise ValueError(f"frame stack must be >= 1, got {stack}")
         self.stack = stack
         self.frame_shape = tuple(frame_shape)
+        self.n_frames = self.frames_for(capacity, stack)
+        self.frames = np.zeros((self.n_frames, *self.frame_shape), dtype=np.uint8)
+        self.newest_frame = np.zeros(capacity, dtype=np.int64)
+        self.frames_back = np.zeros(capacity, dtype=np.uint8)
+        self.frames_written = 0
+        self.in_episode = 0  # 1 while the newest transition did not end its episode
+        # How far back from next_obs's newest frame each of the stack + 1 frames is, oldest first:
+        # obs uses the first `stack`, next_obs the last `stack`.
+        self._steps_back = np.arange(stack, -1, -1)
+
+    @staticmethod
+    def frames_for(capacity: int, stack: int) -> int:
         # Each episode needs one frame more than it has transitions (its last next_obs frame),
         # so the ring has some spare frames; the stack + 1 minimum keeps the newest one whole.
-        self.n_frames = capacity + max(capacity // 64, stack + 1)
-        self.frames = np.zeros((self.n_frames, *self.frame_shape), dtype=np.uint8)
-        # Per transition: the global number of its obs's newest frame (next_obs's newest frame is
-        # always the one after it) and how many earlier frames of the same episode its stack uses.
-        self.obs_frame = np.zeros(capacity, dtype=np.int64)
-        self.history = np.zeros(capacity, dtype=np.uint8)
-        self.frames_written = 0
-        self.continuing = 0  # 1 when the last transition did not end its episode
-        # Stack positions from oldest to newest, shared by obs (first `stack`) and next_obs (last).
-        self._back = np.arange(stack, -1, -1)
+        return capacity + max(capacity // 64, stack + 1)
+
+    @classmethod
+    def memory_needed(cls, capacity: int, frame_shape: tuple[int, int] = (84, 84), stack: int = 4) -> int:
+        return cls.frames_for(capacity, stack) * math.prod(frame_shape) + capacity * (_Ring.SCALAR_BYTES + 8 + 1)
 
     def _write_frame(self, frame: np.ndarray) -> int:
         number = self.frames_written
@@ -213,15 +300,15 @@ class FrameReplayBuffer(_Ring):
                 f"FrameReplayBuffer expects stacked frames of shape {expected}, "
                 f"got obs {obs.shape} and next_obs {next_obs.shape}"
             )
-        if self.continuing:
+        if self.in_episode:
             newest = self.frames_written - 1  # the previous transition's next_obs frame
             if not np.array_equal(obs[-1], self.frames[newest % self.n_frames]):
                 raise ValueError(
                     "obs does not continue the previous transition's next_obs; pass terminated or "
                     "truncated=True when an episode ends, and obs = next_obs otherwise"
                 )
-            prev = (self.cursor - 1) % self.capacity
-            history = min(int(self.history[prev]) + 1, self.stack - 1)
+            previous = (self.cursor - 1) % self.capacity
+            frames_back = min(int(self.frames_back[previous]) + 1, self.stack - 1)
         else:
             if not (obs == obs[-1]).all():
                 raise ValueError(
@@ -229,24 +316,35 @@ class FrameReplayBuffer(_Ring):
                     "as dqn_core.atari.FrameStack does at reset"
                 )
             newest = self._write_frame(obs[-1])
-            history = 0
+            frames_back = 0
         self._write_frame(next_obs[-1])
         slot = self._store_scalars(action, reward, terminated, truncated)
-        self.obs_frame[slot] = newest
-        self.history[slot] = history
-        self.continuing = int(not (terminated or truncated))
+        self.newest_frame[slot] = newest
+        self.frames_back[slot] = frames_back
+        self.in_episode = int(not (terminated or truncated))
         # Drop the oldest transitions whose first frame has been overwritten in the ring.
         oldest_kept_frame = self.frames_written - self.n_frames
         while self.size > 0:
             oldest = (self.cursor - self.size) % self.capacity
-            if self.obs_frame[oldest] - self.history[oldest] >= oldest_kept_frame:
+            if self.newest_frame[oldest] - self.frames_back[oldest] >= oldest_kept_frame:
                 break
             self.size -= 1
 
+    def end_episode(self) -> None:
+        super().end_episode()
+        self.in_episode = 0
+
     def _stacks(self, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        # Frame numbers of the stack + 1 frames obs and next_obs span, clamped at the episode
-        # start (which repeats the first frame): shape (B, stack + 1).
-        reach = self.history[indices].astype(np.int64)[:, None] + 1
-        numbers = self.obs_frame[indices][:, None] + 1 - np.minimum(self._back[None, :], reach)
-        frames = self._to_torch(self.frames[numbers % self.n_frames])
+        """Both stacks of each transition with one gather of stack + 1 frames.
+
+        Worked example, stack 4: an episode's first frame is number 101; a transition has
+        ``newest_frame`` 102 and ``frames_back`` 1. Its next_obs's newest frame is 103, and the five
+        frames obs and next_obs span are 99 to 103, but the stack may reach back only to 101:
+        ``reach`` = 2, ``min(_steps_back, reach)`` = min([4, 3, 2, 1, 0], 2) = [2, 2, 2, 1, 0], so the
+        numbers are 103 - that = [101, 101, 101, 102, 103]: obs = [101, 101, 101, 102] and
+        next_obs = [101, 101, 102, 103], exactly what FrameStack showed the agent.
+        """
+        reach = self.frames_back[indices].astype(np.int64)[:, None] + 1
+        numbers = self.newest_frame[indices][:, None] + 1 - np.minimum(self._steps_back[None, :], reach)
+        frames = self._to_torch(self.frames[numbers % self.n_frames])  # (B, stack + 1, H, W)
         return frames[:, :-1], frames[:, 1:]

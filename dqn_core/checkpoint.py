@@ -6,6 +6,9 @@
   Numpy arrays are stored as tensors (sharing memory, no copy), so nothing needs pickle.
 - ``load_checkpoint(path)`` loads with ``torch.load(weights_only=True)`` (no arbitrary code) and
   raises ``CheckpointError`` with one line naming the file when it is missing, truncated or corrupt.
+  Tensors land on the CPU whatever device saved them (callers move them), and the file is
+  memory-mapped (``mmap=True``): a saved replay buffer is read from the file when it is copied into
+  the live buffer, never held twice in memory.
 """
 
 from __future__ import annotations
@@ -70,12 +73,12 @@ def _reason(err: Exception) -> str:
     return type(err).__name__
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except Exception as err:  # truncated zip, bad magic, disallowed pickle global, ...
         raise CheckpointError(f"checkpoint {path} is unreadable (truncated, corrupt, or not a checkpoint): "
                               f"{_reason(err)}") from None

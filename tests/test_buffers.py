@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import deque
 
 import numpy as np
@@ -10,8 +11,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer
+import dqn_core.buffers
+from dqn_core.buffers import RESERVED_BYTES, FrameReplayBuffer, ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.errors import UsageError
 
 FRAME = (3, 5)  # tiny frames keep the randomized streams fast; the index math is the same
 
@@ -173,3 +176,52 @@ def test_vector_buffer_round_trip_and_wrap():
     copy = ReplayBuffer(4, obs_shape=(2,))
     copy.load_state_dict(buffer.state_dict())
     assert all(torch.equal(x, y) for x, y in zip(buffer.sample(4), copy.sample(4), strict=True))
+
+
+def test_end_episode_marks_the_cut_and_lets_a_new_episode_start():
+    buffer = FrameReplayBuffer(8, frame_shape=FRAME, stack=2)
+    a, b, c, d = (np.full(FRAME, v, np.uint8) for v in (10, 20, 30, 40))
+    buffer.add(np.stack([a, a]), np.stack([a, b]), 0, 1.0, False, False)  # an episode still going
+    with pytest.raises(ValueError, match="does not continue"):
+        buffer.add(np.stack([c, c]), np.stack([c, d]), 1, 1.0, False, False)
+    buffer.end_episode()  # e.g. a resumed run whose env could not be restored
+    buffer.add(np.stack([c, c]), np.stack([c, d]), 1, 1.0, True, False)
+    buffer.end_episode()  # the newest one already ended: it stays terminated, not truncated
+    batch = buffer.get(np.array([0, 1]))
+    assert batch.truncated.tolist() == [1.0, 0.0] and batch.terminated.tolist() == [0.0, 1.0]
+    assert np.array_equal(batch.next_obs[0].numpy(), np.stack([a, b]))  # the true last observation
+    assert np.array_equal(batch.obs[1].numpy(), np.stack([c, c]))  # nothing of the cut episode
+    vector = ReplayBuffer(4, obs_shape=(2,))
+    vector.add([0, 0], [1, 1], 0, 0.0, False, False)
+    vector.end_episode()
+    assert vector.get(np.array([0])).truncated.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("kind", ["frames", "vector"])
+def test_a_buffer_too_large_for_memory_is_one_line(monkeypatch, kind):
+    available = 2 * 10**9
+    monkeypatch.setattr(dqn_core.buffers, "available_memory", lambda: available)
+    if kind == "frames":
+        make, needed = FrameReplayBuffer, FrameReplayBuffer.memory_needed
+        text = "a replay buffer of 1,000,000 transitions needs 7.19 GB, but this machine has 2.00 GB available"
+    else:
+        make, needed = (lambda c: ReplayBuffer(c, (1000,))), (lambda c: ReplayBuffer.memory_needed(c, (1000,)))
+        text = "a replay buffer of 1,000,000 transitions needs 8.01 GB, but this machine has 2.00 GB available"
+    with pytest.raises(UsageError) as refused:
+        make(1_000_000)
+    message = str(refused.value)
+    assert message.startswith(text) and "\n" not in message
+    fits = int(re.search(r"the largest --buffer-size that fits is ([\d,]+)$", message).group(1).replace(",", ""))
+    budget = available - RESERVED_BYTES
+    assert needed(fits) <= budget < needed(int(fits * 1.02))  # the largest, give or take 2 %
+    assert len(make(fits)) == 0  # and it is accepted
+    monkeypatch.setattr(dqn_core.buffers, "available_memory", lambda: None)  # unknown: no check
+    make(1_000_000)
+
+
+def test_memory_needed_is_what_the_arrays_hold():
+    for capacity, stack in [(1, 1), (100, 4), (10_000, 4), (6_400, 8)]:
+        assert FrameReplayBuffer.memory_needed(capacity, FRAME, stack) == \
+            FrameReplayBuffer(capacity, FRAME, stack).nbytes
+    assert ReplayBuffer.memory_needed(50, (3, 2), np.float64) == ReplayBuffer(50, (3, 2), np.float64).nbytes
+    assert dqn_core.buffers.available_memory() > 0  # Linux: MemAvailable

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dqn_core.networks import DuelingHead, NatureCNN, QNetwork
+from dqn_core.networks import DuelingHead, NatureCNN, QNetwork, build_q_network, describe
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import double_td_target, dqn_loss, td_target
 
@@ -105,3 +105,21 @@ def test_nature_cnn_is_channels_last_and_computes_the_same_as_nchw():
     obs = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8)
     with torch.no_grad():
         torch.testing.assert_close(net(obs), nchw(obs), rtol=1e-5, atol=1e-5)
+
+
+def test_channels_last_only_on_the_cpu():
+    # "meta" stands in for any other device: torch's default (contiguous) layout is kept there
+    net = NatureCNN(n_actions=6, device="meta")
+    conv = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.device.type == "meta" and conv.weight.is_contiguous()
+    assert not conv.weight.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_network_configs_name_their_kind_and_rebuild():
+    for net in (QNetwork(4, 2, hidden=(8,)), NatureCNN(n_actions=3, in_channels=2, dueling=True)):
+        again = build_q_network(net.config)
+        assert type(again) is type(net) and again.config == net.config
+    assert QNetwork(4, 2).config["kind"] == "mlp" and NatureCNN(3).config["kind"] == "nature_cnn"
+    assert describe(NatureCNN(6, dueling=True).config) == "a dueling NatureCNN with 4 input frames and 6 actions"
+    with pytest.raises(ValueError, match="unknown network kind None"):
+        build_q_network({"obs_dim": 4, "n_actions": 2})  # a config without a kind is not guessed at
