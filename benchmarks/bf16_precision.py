@@ -32,6 +32,8 @@ from dqn_core.td import dqn_loss, td_target
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402
 
+FORMAT_1_NAMES = {"obs_frame": "newest_frame", "history": "frames_back", "continuing": "in_episode"}
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -59,13 +61,15 @@ if __name__ == "__main__":
     torch.set_flush_denormal(True)
     args = tyro.cli(Args)
     saved = load_checkpoint(args.checkpoint)
-    if saved.get("buffer") is None:
+    parts = saved.get("parts", saved)  # checkpoints before format 2 kept the parts at the top level
+    if parts.get("buffer") is None:
         sys.exit(f"error: {args.checkpoint} has no replay buffer; use a checkpoint written with --save-buffer")
-    q_network, target_network = build_q_network(saved["network"]), build_q_network(saved["network"])
-    q_network.load_state_dict(saved["q_network"])
-    target_network.load_state_dict(saved["target_network"])
+    config = {"kind": "nature_cnn"} | saved["network"]  # format 1 configs did not name their kind
+    q_network, target_network = build_q_network(config), build_q_network(config)
+    q_network.load_state_dict(parts["q_network"])
+    target_network.load_state_dict(parts["target_network"])
     target_network.requires_grad_(False)
-    buffer_state = _numpy(saved["buffer"])
+    buffer_state = {FORMAT_1_NAMES.get(k, k): v for k, v in _numpy(parts["buffer"]).items()}
     rb = FrameReplayBuffer(int(buffer_state["capacity"]), stack=saved["network"]["in_channels"], seed=0)
     rb.load_state_dict(buffer_state)
     cosines, deviations, td_sizes = [], [], []

@@ -43,6 +43,7 @@ opt = torch.optim.Adam(q.parameters(), lr=1e-4, fused=fused)
 tiny = torch.finfo(torch.float32).tiny
 if checkpoint:
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    saved = saved.get("parts", saved)  # checkpoints before format 2 kept the parts at the top level
     q.load_state_dict(saved["q_network"])
     flags = {key: opt.param_groups[0][key] for key in ("fused", "foreach")}
     opt.load_state_dict(saved["optimizer"])

@@ -1,13 +1,28 @@
 """Everything a long run needs around the DQN loop, called from each training file in a few lines.
 
-    run = Experiment(args, algo, q_network, target_network, optimizer, buffer, env, eval_env, rng, device)
-    obs, start = run.start()                    # a fresh reset, or the exact state of --resume
-    for global_step in range(start, args.total_timesteps):
-        ...                                     # act, step, store, train, sync target
-        run.log_episode(global_step, info)      # full-game returns from info["episode"]
-        run.log_train(global_step, loss, q_sa)  # every 100 steps; stops on a non-finite loss
-        run.after_step(global_step + 1, obs, epsilon)  # progress, eval, checkpoints
-    run.finish()                                # final eval, final model
+    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+             "rng": rng, "env": env, "buffer": rb}   # what a checkpoint holds, named in the file
+    run = Experiment(args, ALGO, saved, eval_env, device)
+    start_step = run.start()                        # 0, or --resume's step with every part restored
+    obs = run.obs if run.env_restored else env.reset(seed=args.seed + start_step)[0]
+    for global_step in range(start_step, args.total_timesteps):
+        ...                                         # act, step, store, train, sync target
+        run.log_episode(global_step, info)          # full-game returns from info["episode"]
+        run.log_train(loss, q_sa)                   # after each update (no GPU sync here)
+        run.after_step(global_step + 1, obs, epsilon)  # losses, divergence check, eval, checkpoints
+    run.finish()                                    # final eval, final model
+
+**The parts.** ``saved`` maps names to the objects whose state a checkpoint holds. A part is an
+object with ``state_dict()`` / ``load_state_dict()`` (networks, optimizers, buffers, anything a
+variant adds: a schedule, a priority tree), a ``numpy.random.Generator``, or a gymnasium env
+(``dqn_core.env_state``). Three names have a role: ``"q_network"`` is the network evaluated and
+saved as the model; ``"buffer"`` is written only with ``--save-buffer``; ``"env"`` is restored only
+together with the buffer, when its family can be captured at all (Atari, classic control): a
+resume without a saved buffer starts a new episode (the frame buffer needs episode starts), and
+``run.env_restored`` tells the loop which. A restored buffer whose env could not be restored gets
+``end_episode()``. Besides its parts, a checkpoint holds the step, the args, the network config,
+the global random states (python, numpy, torch on the CPU and on the training device only), and
+the run's bookkeeping (episode count, eval history, best eval mean, the loop's current obs).
 
 Guarantees:
 
@@ -16,13 +31,16 @@ Guarantees:
   ``<run>/eval.csv`` (step, mean_return, std_return, mean_length, episodes), to TensorBoard, and
   printed as a table row. When the mean improves, ``<run>/best_model/best_model.pt`` is rewritten.
 - Every ``checkpoint_freq`` steps ``<run>/checkpoints/<algo>_<step>_steps.pt`` is written
-  atomically; ``save_buffer`` puts the replay buffer in it.
-- ``resume`` continues exactly where the checkpoint was taken: networks, optimizer, step, RNG states
-  (python, numpy, torch, the loop's generator, the buffer's), env state, episode count, eval history,
-  and the buffer if it was saved. Without a saved buffer the run refills it for
-  ``min(learning_starts, buffer_size)`` steps before training again.
-- Model files (``best_model.pt``, ``final_model.pt``) hold ``{"q_network", "network", "env_id",
-  "algo", "step"}``; ``load_model`` rebuilds the network from them (or from a full checkpoint).
+  atomically. Every 100 steps the latest TD loss and mean Q are logged and checked: a non-finite
+  one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run.
+- ``resume`` continues exactly where the checkpoint was taken when it holds the buffer (a test
+  checks bit-for-bit equality with an uninterrupted run). The run folder: resuming the run's latest
+  checkpoint continues in that run's folder (eval rows a killed run wrote after it are redone);
+  resuming an earlier one, whose run already holds later checkpoints or a later final model, is
+  refused in one line unless ``--run-name`` names a new folder. A fresh run never writes into a
+  folder that already holds a run.
+- Model files (``best_model.pt``, ``final_model.pt``) hold ``{"format", "q_network", "network",
+  "env_id", "algo", "step"}``; ``load_model`` rebuilds the network from them (or from a checkpoint).
 """
 
 from __future__ import annotations
@@ -31,6 +49,7 @@ import csv
 import dataclasses
 import math
 import random
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -39,15 +58,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state, state_fits
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
-from dqn_core.networks import build_q_network
+from dqn_core.networks import build_q_network, describe
 from dqn_core.run import RunLogger, make_run_dir
 
+FORMAT = 2  # version of the checkpoint layout; 1 was the layout before the parts were named
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "mean_length", "episodes")
+CHECK_EVERY = 100  # steps between loss logs and divergence checks
 
 
 def _numpy(value: Any) -> Any:
@@ -63,11 +83,10 @@ def _numpy(value: Any) -> Any:
     return value
 
 
-def _describe(network: dict[str, Any]) -> str:
-    kind = "dueling " if network.get("dueling") else ""
-    if "in_channels" in network:
-        return f"{kind}NatureCNN with {network['in_channels']} input frames and {network['n_actions']} actions"
-    return f"{kind}MLP for {network['obs_dim']}-dim observations with {network['n_actions']} actions"
+def _check_format(saved: dict[str, Any], path: str | Path) -> None:
+    if saved.get("format") != FORMAT:
+        raise CheckpointError(f"{path} was written by an older version of dqn (checkpoint format "
+                              f"{saved.get('format', 1)}, this version reads {FORMAT}); use the version that wrote it")
 
 
 def check_compatible(saved: dict[str, Any], path: str | Path, algo: str, env_id: str, network: dict) -> None:
@@ -75,44 +94,100 @@ def check_compatible(saved: dict[str, Any], path: str | Path, algo: str, env_id:
     if saved.get("algo") != algo:
         raise UsageError(f"{path} was written by {saved.get('algo')}; load it with algos/{saved.get('algo')}.py")
     if saved.get("network") != network:
-        raise UsageError(f"{path} holds a {_describe(saved['network'])}, but {env_id} needs a {_describe(network)}")
+        raise UsageError(f"{path} holds {describe(saved['network'])}, but {env_id} needs {describe(network)}")
 
 
 def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
-    """A Q-network (in eval mode) and its metadata from a model file or a full checkpoint."""
-    saved = load_checkpoint(path, map_location=device)
-    if "q_network" not in saved or "network" not in saved:
+    """A Q-network (in eval mode, on ``device``) and its metadata from a model file or a checkpoint."""
+    saved = load_checkpoint(path)
+    weights = saved.get("q_network", saved.get("parts", {}).get("q_network"))
+    if weights is None or "network" not in saved:
         raise CheckpointError(f"{path} is not a dqn model or checkpoint (no q_network inside)")
-    q_network = build_q_network(saved["network"]).to(device)
-    q_network.load_state_dict(saved["q_network"])
+    _check_format(saved, path)
+    q_network = build_q_network(saved["network"], device)
+    q_network.load_state_dict(weights)
     return q_network.eval(), saved
 
 
+def _state_of(part: Any) -> Any:
+    if isinstance(part, np.random.Generator):
+        return part.bit_generator.state
+    if isinstance(part, gym.Env):
+        return env_state(part) if restorable(part) else None
+    return part.state_dict()
+
+
+def _restore(part: Any, state: Any) -> None:
+    if isinstance(part, np.random.Generator):
+        part.bit_generator.state = _numpy(state)
+    elif isinstance(part, gym.Env):
+        restore_env_state(part, _numpy(state))
+    else:
+        part.load_state_dict(state)
+
+
+def _checkpoint_step(path: Path) -> int | None:
+    match = re.fullmatch(r".*_(\d+)_steps", path.stem)
+    return int(match.group(1)) if match else None
+
+
+def _later_state(run_dir: Path, step: int) -> list[str]:
+    """Files of ``run_dir`` that hold training after ``step``: checkpoints and the final model."""
+    later = sorted(p.name for p in (run_dir / "checkpoints").glob("*_steps.pt") if (_checkpoint_step(p) or 0) > step)
+    final = run_dir / "final_model.pt"
+    if final.is_file():
+        try:
+            final_step = int(load_checkpoint(final).get("step", math.inf))
+        except CheckpointError:
+            final_step = math.inf
+        if final_step > step:
+            later.append("final_model.pt")
+    return later
+
+
+def _holds_a_run(folder: Path) -> bool:
+    return any((folder / name).exists() for name in ("eval.csv", "checkpoints", "final_model.pt"))
+
+
+def _global_rng(device: torch.device) -> dict[str, Any]:
+    rng: dict[str, Any] = {"python": list(random.getstate()), "numpy": np.random.get_state(legacy=False),
+                           "torch": torch.get_rng_state(), "device": device.type}
+    if device.type == "cuda":
+        rng["device_state"] = torch.cuda.get_rng_state(device)
+    elif device.type == "mps":
+        rng["device_state"] = torch.mps.get_rng_state()
+    return rng
+
+
+def _set_global_rng(saved: dict[str, Any], device: torch.device) -> None:
+    rng = _numpy({k: v for k, v in saved.items() if k not in ("torch", "device_state")})
+    random.setstate((rng["python"][0], tuple(rng["python"][1]), rng["python"][2]))
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(saved["torch"])
+    if "device_state" in saved and saved["device"] == device.type:  # a CUDA run resumed on the CPU skips it
+        if device.type == "cuda":
+            torch.cuda.set_rng_state(saved["device_state"], device)
+        elif device.type == "mps":
+            torch.mps.set_rng_state(saved["device_state"])
+
+
 class Experiment:
-    def __init__(
-        self,
-        args: Any,
-        algo: str,
-        q_network: torch.nn.Module,
-        target_network: torch.nn.Module,
-        optimizer: torch.optim.Optimizer,
-        buffer: ReplayBuffer | FrameReplayBuffer,
-        env: gym.Env,
-        eval_env: gym.Env,
-        rng: np.random.Generator,
-        device: torch.device,
-    ):
-        self.args, self.algo = args, algo
-        self.q_network, self.target_network, self.optimizer = q_network, target_network, optimizer
-        self.buffer, self.env, self.eval_env, self.rng, self.device = buffer, env, eval_env, rng, device
-        self.learning_starts = args.learning_starts
+    def __init__(self, args: Any, algo: str, parts: dict[str, Any], eval_env: gym.Env, device: torch.device):
+        missing = {"q_network", "buffer", "env"} - set(parts)
+        if missing:
+            raise TypeError(f"Experiment needs the parts {sorted(missing)} too")
+        self.args, self.algo, self.parts, self.eval_env, self.device = args, algo, parts, eval_env, device
+        self.q_network: torch.nn.Module = parts["q_network"]
+        self.resumed = self.buffer_restored = self.env_restored = False
         self.episodes = 0
         self.eval_history: list[dict[str, float]] = []
         self.best_mean = -math.inf
-        self.obs: np.ndarray | None = None
+        self.obs: Any = None
         self.epsilon = 1.0
+        self.steps_done = 0
         self.started: tuple[int, float] = (0, time.time())  # (step, time) when this process began its loop
         self.learning_since: tuple[int, float] | None = None  # ... and when it first trained
+        self._train_stats: tuple[torch.Tensor, torch.Tensor] | None = None  # the latest (loss, q_sa)
         self.log: RunLogger
         self.run_dir: Path
 
@@ -121,53 +196,82 @@ class Experiment:
         a = self.args
         self.run_dir = make_run_dir(a, f"{a.env_id.replace('/', '-')}__{a.exp_name}__{a.seed}__{int(time.time())}")
 
-    def start(self) -> tuple[np.ndarray, int]:
+    def start(self) -> int:
+        """Makes the run folder and returns the first step: 0, or the step of ``--resume``."""
         if self.args.resume:
             return self._resume(self.args.resume)
+        if self.args.run_name and _holds_a_run(Path(self.args.output_dir) / self.args.run_name):
+            raise UsageError(f"{Path(self.args.output_dir) / self.args.run_name} already holds a run; choose "
+                             "another --run-name, or continue it with --resume <its latest checkpoint>")
         self._make_run_dir()
         self.log = RunLogger(self.run_dir, self.args.total_timesteps)
-        obs, _ = self.env.reset(seed=self.args.seed)
         self.started = (0, time.time())
-        return obs, 0
+        return 0
 
-    def _resume(self, path: str) -> tuple[np.ndarray, int]:
-        saved = load_checkpoint(path, map_location=self.device)
+    def _check_run_folder(self, path: str, step: int) -> None:
+        """The resumed run must not overwrite what its run folder holds after ``step`` (see the docstring)."""
+        target = (Path(self.args.output_dir) / self.args.run_name).resolve()
+        checkpoint = Path(path).resolve()
+        own = checkpoint.parents[1] if checkpoint.parent.name == "checkpoints" else None
+        if not target.exists():
+            return
+        if target == own:
+            later = _later_state(target, step)
+            if later:
+                raise UsageError(f"{path} is at step {step}, but its run folder already holds later training "
+                                 f"({', '.join(later)}); pass --run-name <new folder> to branch off from it")
+        elif _holds_a_run(target):
+            raise UsageError(f"{target} already holds another run; choose another --run-name")
+
+    def _resume(self, path: str) -> int:
+        saved = load_checkpoint(path)
+        _check_format(saved, path)
         check_compatible(saved, path, self.algo, self.args.env_id, self.q_network.config)
         if saved.get("nonfinite"):
             raise UsageError(f"{path} was saved after the loss became non-finite; resume an earlier checkpoint")
-        if saved.get("env") is not None and restorable(self.env) and not state_fits(self.env, _numpy(saved["env"])):
+        if set(saved["parts"]) != set(self.parts):
+            raise CheckpointError(f"{path} holds the parts {sorted(saved['parts'])}, but algos/{self.algo}.py "
+                                  f"saves {sorted(self.parts)}; resume it with the version that wrote it")
+        step = int(saved["step"])
+        if self.args.total_timesteps < step:
+            raise UsageError(f"--total-timesteps {self.args.total_timesteps} is below the checkpoint's step {step}")
+        parts = saved["parts"]
+        env = self.parts["env"]
+        self.buffer_restored = parts["buffer"] is not None
+        self.env_restored = self.buffer_restored and parts["env"] is not None and restorable(env)
+        if self.env_restored and not state_fits(env, _numpy(parts["env"])):
             raise CheckpointError(f"{path} holds the env state of differently built wrappers (an older dqn version?); "
                                   "resume it with the version that wrote it")
+        self._check_run_folder(path, step)
         self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
-        self.q_network.load_state_dict(saved["q_network"])
-        self.target_network.load_state_dict(saved["target_network"])
-        self.optimizer.load_state_dict(saved["optimizer"])
-        step = int(saved["step"])
-        rngs = _numpy(saved["rng"])
-        random.setstate((rngs["python"][0], tuple(rngs["python"][1]), rngs["python"][2]))
-        np.random.set_state(rngs["numpy"])
-        torch.set_rng_state(saved["rng"]["torch"].cpu())
-        if torch.cuda.is_available() and "cuda" in saved["rng"]:
-            torch.cuda.set_rng_state_all([s.cpu() for s in saved["rng"]["cuda"]])
-        self.rng.bit_generator.state = rngs["loop"]
-        if saved.get("buffer") is not None:
-            self.buffer.load_state_dict(_numpy(saved["buffer"]))
-        else:
-            self.buffer.rng.bit_generator.state = rngs["buffer"]
-            self.learning_starts = step + min(self.args.learning_starts, self.args.buffer_size)
-        self.episodes = int(saved["episodes"])
-        self.eval_history = [dict(row) for row in saved["eval_history"]]
-        self.best_mean = float(saved["best_mean"])
+
+        for name, part in self.parts.items():
+            if name == "env" and not self.env_restored or name == "buffer" and not self.buffer_restored:
+                continue
+            _restore(part, parts[name])
+        _set_global_rng(saved["rng"], self.device)
+        run = saved["run"]
+        self.episodes = int(run["episodes"])
+        self.eval_history = [dict(row) for row in run["eval_history"]]
+        self.best_mean = float(run["best_mean"])
+        self.obs = _numpy(run["obs"])
         self._rewrite_eval_csv()
         self.log = RunLogger(self.run_dir, self.args.total_timesteps, start_step=step, purge_step=step)
-        if saved.get("env") is not None and restorable(self.env):
-            restore_env_state(self.env, _numpy(saved["env"]))
-            obs = _numpy(saved["obs"])
+        buffer = self.parts["buffer"]
+        if self.buffer_restored and not self.env_restored:
+            buffer.end_episode()  # the env starts a new episode: the stored one ends where it was cut
+        if self.env_restored:
+            what = f"replay buffer restored ({len(buffer):,} transitions), env restored mid-episode"
+        elif self.buffer_restored:
+            what = f"replay buffer restored ({len(buffer):,} transitions); this env cannot be restored, a new " \
+                   "episode starts"
         else:
-            obs, _ = self.env.reset(seed=self.args.seed + step)
-        self.log.message(f"resumed from {path} at step {step}")
-        self.started = (step, time.time())
-        return obs, step
+            what = "the checkpoint holds no replay buffer (saved without --save-buffer): a new episode starts " \
+                   "and training waits while the buffer refills"
+        self.log.message(f"resumed from {path} at step {step}: {what}")
+        self.resumed = True
+        self.started, self.steps_done = (step, time.time()), step
+        return step
 
     # -- during the loop ------------------------------------------------------------------------
     def log_episode(self, step: int, info: dict[str, Any]) -> None:
@@ -175,27 +279,35 @@ class Experiment:
             self.episodes += 1
             self.log.episode(step, info["episode"]["r"], info["episode"]["l"])
 
-    def log_train(self, step: int, loss: torch.Tensor, q_sa: torch.Tensor) -> None:
+    def log_train(self, loss: torch.Tensor, q_sa: torch.Tensor) -> None:
+        """Keeps the latest update's loss and Q(s, a); ``after_step`` logs and checks them every 100 steps."""
         if self.learning_since is None:
-            self.learning_since = (step, time.time())
-        if step % 100 != 0:
+            self.learning_since = (self.steps_done, time.time())
+        self._train_stats = (loss.detach(), q_sa.detach())
+
+    def _check_train_stats(self, step: int) -> None:
+        if self._train_stats is None:
             return
-        loss_value, q_value = loss.item(), q_sa.mean().item()
+        loss, q_sa = self._train_stats
+        self._train_stats = None
+        loss_value, q_value = loss.item(), q_sa.float().mean().item()
         if not (math.isfinite(loss_value) and math.isfinite(q_value)):
             path = self._checkpoint(step, nonfinite=True)
             fixes = "a lower --learning-rate, --loss huber"
             if "max_grad_norm" in vars(self.args):
                 fixes += ", --max-grad-norm 10"
             raise TrainingDiverged(
-                f"non-finite TD loss ({loss_value}) or mean Q ({q_value}) at step {step}; likely cause: a learning "
+                f"non-finite TD loss ({loss_value}) or mean Q ({q_value}) by step {step}; likely cause: a learning "
                 f"rate too high or unclipped rewards (try {fixes}); state saved to {path}"
             )
         self.log.scalar("losses/td_loss", loss_value, step)
         self.log.scalar("losses/q_values", q_value, step)
 
-    def after_step(self, step: int, obs: np.ndarray, epsilon: float) -> None:
-        self.obs, self.epsilon = obs, epsilon
-        if step % 100 == 0:
+    def after_step(self, step: int, obs: Any, epsilon: float) -> None:
+        """Called with the number of steps done and the loop's current obs (what a checkpoint saves)."""
+        self.obs, self.epsilon, self.steps_done = obs, epsilon, step
+        if step % CHECK_EVERY == 0:
+            self._check_train_stats(step)
             self.log.scalar("charts/epsilon", epsilon, step)
         if self.args.eval_freq and step % self.args.eval_freq == 0:
             self.evaluate(step)
@@ -224,30 +336,19 @@ class Experiment:
             self._save_or_warn(self.run_dir / "best_model" / "best_model.pt", self._model_payload(step))
 
     def _model_payload(self, step: int) -> dict[str, Any]:
-        return {"q_network": self.q_network.state_dict(), "network": self.q_network.config,
+        return {"format": FORMAT, "q_network": self.q_network.state_dict(), "network": self.q_network.config,
                 "env_id": self.args.env_id, "algo": self.algo, "step": step}
 
     def _checkpoint(self, step: int, nonfinite: bool = False) -> Path:
-        rng = {
-            "python": list(random.getstate()),
-            "numpy": np.random.get_state(legacy=False),
-            "torch": torch.get_rng_state(),
-            "loop": self.rng.bit_generator.state,
-            "buffer": self.buffer.rng.bit_generator.state,
-        }
-        if torch.cuda.is_available():
-            rng["cuda"] = torch.cuda.get_rng_state_all()
-        state = self._model_payload(step) | {
-            "target_network": self.target_network.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "args": dataclasses.asdict(self.args),
-            "rng": rng,
-            "env": env_state(self.env) if restorable(self.env) else None,
-            "obs": self.obs,
-            "episodes": self.episodes,
-            "eval_history": self.eval_history,
-            "best_mean": self.best_mean,
-            "buffer": self.buffer.state_dict() if self.args.save_buffer else None,
+        parts = {name: None if name == "buffer" and not self.args.save_buffer else _state_of(part)
+                 for name, part in self.parts.items()}
+        state = {
+            "format": FORMAT, "algo": self.algo, "step": step, "args": dataclasses.asdict(self.args),
+            "env_id": self.args.env_id, "network": self.q_network.config,
+            "parts": parts,
+            "rng": _global_rng(self.device),
+            "run": {"episodes": self.episodes, "eval_history": self.eval_history, "best_mean": self.best_mean,
+                    "obs": self.obs},
             "nonfinite": nonfinite,
         }
         suffix = "_nonfinite" if nonfinite else ""
@@ -294,6 +395,6 @@ class Experiment:
         last = self.eval_history[-1]
         save_checkpoint(self.run_dir / "final_model.pt", self._model_payload(step))
         mean, std = last["mean_return"], last["std_return"]
-        self.log.message(f"eval over {last['episodes']} episodes: {mean:.2f} +- {std:.2f}")
+        self.log.message(f"eval over {int(last['episodes'])} episodes: {mean:.2f} +- {std:.2f}")
         self.log.message(f"run folder: {self.run_dir} (final_model.pt, eval.csv, tb/)")
         self.log.close()

@@ -2,10 +2,22 @@
 
 - ``parse_args(Args)``: tyro parses the command line into the ``Args`` dataclass, then
   ``check_args`` rejects impossible settings before any env or network is built. With
-  ``--resume PATH``, every flag not given defaults to the value saved in that checkpoint. From then
-  on the errors of ``dqn_core.errors`` print one line, ``error: ...``, and exit with code 2 (bad
-  input) or 3 (training diverged) instead of a traceback.
-- ``pick_device("auto" | "cpu" | "cuda" | "mps")``, ``seed_everything(seed, deterministic)``.
+  ``--resume PATH``, every flag not given defaults to the value saved in that checkpoint (and the
+  run folder defaults to the one the checkpoint sits in). From then on the errors of
+  ``dqn_core.errors`` print one line, ``error: ...``, and exit with code 2 (bad input) or 3
+  (training diverged) instead of a traceback.
+- ``RANGES``: the valid range of every numeric flag of every file, by field name. Each field's
+  docstring states its range in the same words (``Range.text``, e.g. ``>= 1``, ``in [0, 1]``), so
+  ``--help`` shows it; a test fails when a numeric flag has no entry here. ``check_args`` checks
+  each numeric field ``args`` has, then the settings that only fail together (batch size larger
+  than the buffer, ...), ``--device`` and the folder names.
+- ``pick_device(name, bf16=False)``: ``auto`` takes CUDA, then MPS, then the CPU; an unavailable
+  device, a CUDA index that does not exist, or ``--bf16`` where bfloat16 autocast is not supported
+  (MPS, CUDA before Ampere) is one ``UsageError`` line.
+- ``bf16_autocast(device, enabled)``: ``torch.autocast`` to bfloat16 when enabled, else a no-op.
+- ``fused_adam(device)``: whether ``torch.optim.Adam(fused=True)`` runs on that device (CPU, CUDA).
+- ``seed_everything(seed, deterministic)``: python, numpy and torch; ``deterministic`` makes CUDA
+  use deterministic cuDNN kernels (CPU runs are deterministic for a fixed seed without it).
 - ``make_run_dir(args, default_name)``: ``<output_dir>/<run_name>/`` with ``config.json`` (the
   args) inside; the default run name is ``<env>__<exp>__<seed>__<unix time>``.
 - ``RunLogger``: TensorBoard scalars under ``<run>/tb`` and a compact progress line (step, SPS,
@@ -14,8 +26,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import math
 import os
 import random
 import sys
@@ -44,8 +58,72 @@ def _one_line_errors(kind, value, traceback) -> None:
     sys.__excepthook__(kind, value, traceback)
 
 
-def _flag(name: str) -> str:
+def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
+
+
+def _number(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """A closed interval by default; ``above`` makes the low end open (``> low``)."""
+
+    low: float
+    high: float | None = None
+    above: bool = False
+
+    @property
+    def text(self) -> str:
+        if self.high is None:
+            return f"{'>' if self.above else '>='} {_number(self.low)}"
+        return f"in {'(' if self.above else '['}{_number(self.low)}, {_number(self.high)}]"
+
+    def __contains__(self, value: float) -> bool:
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        low_ok = value > self.low if self.above else value >= self.low
+        return low_ok and (self.high is None or value <= self.high)
+
+
+UNIT = Range(0.0, 1.0)
+RANGES: dict[str, Range] = {
+    # training files
+    "seed": Range(0, 2**32 - 1),
+    "total_timesteps": Range(1),
+    "learning_rate": Range(0, above=True),
+    "buffer_size": Range(1),
+    "gamma": UNIT,
+    "target_network_frequency": Range(1),
+    "batch_size": Range(1),
+    "exploration_initial_eps": UNIT,
+    "exploration_final_eps": UNIT,
+    "exploration_fraction": UNIT,
+    "learning_starts": Range(0),
+    "train_frequency": Range(1),
+    "max_grad_norm": Range(0),
+    "eval_freq": Range(0),
+    "eval_episodes": Range(1),
+    "eval_epsilon": UNIT,
+    "eval_max_steps": Range(1),
+    "checkpoint_freq": Range(0),
+    "frame_stack": Range(1, 64),
+    # scripts/render.py
+    "max_steps": Range(1),
+    "games": Range(1),
+    "render_every": Range(1),
+    "fps": Range(1, 100),
+    "scale": Range(1, 16),
+    "epsilon": UNIT,
+}
+
+DEVICES = "auto, cpu, cuda, cuda:N or mps"
+
+
+def numeric_fields(cls: type) -> list[dataclasses.Field]:
+    """The int and float fields of a dataclass (bools are not numbers here)."""
+    return [f for f in dataclasses.fields(cls) if f.type in (int, float, "int", "float")]
 
 
 def check_args(args: Any) -> None:
@@ -56,19 +134,11 @@ def check_args(args: Any) -> None:
         if not ok:
             raise UsageError(message)
 
-    at_least_one = ("total_timesteps", "buffer_size", "batch_size", "train_frequency", "target_network_frequency",
-                    "eval_episodes", "frame_stack")
-    for name in at_least_one:
-        if name in a:
-            need(a[name] >= 1, f"{_flag(name)} must be >= 1, got {a[name]}")
-    for name in ("eval_freq", "checkpoint_freq", "learning_starts"):
-        if name in a:
-            need(a[name] >= 0, f"{_flag(name)} must be >= 0 (0 turns it off), got {a[name]}")
-    for name in ("gamma", "exploration_initial_eps", "exploration_final_eps", "exploration_fraction", "eval_epsilon"):
-        if name in a:
-            need(0.0 <= a[name] <= 1.0, f"{_flag(name)} must be in [0, 1], got {a[name]}")
-    if "learning_rate" in a:
-        need(a["learning_rate"] > 0, f"--learning-rate must be > 0, got {a['learning_rate']}")
+    for field in numeric_fields(type(args)):
+        valid = RANGES.get(field.name)
+        if valid is None:
+            raise UsageError(f"{flag(field.name)} has no stated range in dqn_core.run.RANGES; add one")
+        need(a[field.name] in valid, f"{flag(field.name)} must be {valid.text}, got {a[field.name]}")
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
@@ -78,13 +148,21 @@ def check_args(args: Any) -> None:
     if "learning_starts" in a and "total_timesteps" in a:
         need(a["learning_starts"] < a["total_timesteps"],
              f"--learning-starts {a['learning_starts']} leaves no training in --total-timesteps {a['total_timesteps']}")
+    for name in ("run_name", "exp_name"):
+        value = a.get(name)
+        if value is not None:
+            need(value not in ("", ".", "..") and "/" not in value and os.sep not in value,
+                 f"{flag(name)} must be a folder name without path separators, got {value!r}; "
+                 "use --output-dir for the parent folder")
     if a.get("swanlab"):
         raise UsageError("SwanLab logging is not built in; logs go to TensorBoard (<run>/tb); drop --swanlab")
     if a.get("optimize_memory_usage") is False:
         raise UsageError("the frame buffer always stores each frame once; --no-optimize-memory-usage is not offered")
     if "device" in a:
-        need(a["device"] in ("auto", "cpu", "cuda", "mps") or a["device"].startswith("cuda:"),
-             f"--device must be auto, cpu, cuda or mps, got {a['device']!r}")
+        name = a["device"]
+        index = name.removeprefix("cuda:")
+        need(name in ("auto", "cpu", "cuda", "mps") or (name.startswith("cuda:") and index.isdigit()),
+             f"--device must be {DEVICES}, got {name!r}")
 
 
 def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:
@@ -93,11 +171,15 @@ def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:
     path = next((a.split("=", 1)[1] for a in argv if a.startswith("--resume=")), path)
     if path is None:
         return None
-    saved = load_checkpoint(path)
+    saved = load_checkpoint(path)  # memory-mapped: reading the args does not load a saved buffer
     if "args" not in saved:
         raise CheckpointError(f"{path} is a model file, not a training checkpoint; resume from <run>/checkpoints/")
     names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in saved["args"].items() if k in names})
+    defaults = {k: v for k, v in saved["args"].items() if k in names}
+    checkpoint = Path(path).resolve()
+    if checkpoint.parent.name == "checkpoints":  # continue in the folder the run is in now, even if it moved
+        defaults["output_dir"], defaults["run_name"] = str(checkpoint.parents[2]), checkpoint.parents[1].name
+    return cls(**defaults)
 
 
 def parse_args(cls: type[T]) -> T:
@@ -109,16 +191,38 @@ def parse_args(cls: type[T]) -> T:
     return args
 
 
-def pick_device(name: str) -> torch.device:
+def pick_device(name: str, bf16: bool = False) -> torch.device:
+    mps = getattr(torch.backends, "mps", None)
+    mps_ok = mps is not None and mps.is_available()
     if name == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda")
-        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-            return torch.device("mps")
-        return torch.device("cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise UsageError("--device cuda was asked for but CUDA is not available; use --device cpu or auto")
+        name = "cuda" if torch.cuda.is_available() else "mps" if mps_ok else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise UsageError(f"--device {name} was asked for but CUDA is not available; use --device cpu or auto")
+        index = int(name.split(":", 1)[1]) if ":" in name else 0
+        if index >= torch.cuda.device_count():
+            raise UsageError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s), "
+                             f"cuda:0 to cuda:{torch.cuda.device_count() - 1}")
+        device = torch.device("cuda", index)
+        if bf16 and not torch.cuda.is_bf16_supported():
+            raise UsageError(f"--bf16: {torch.cuda.get_device_name(index)} has no bfloat16 support; drop --bf16")
+        return device
+    if name == "mps":
+        if not mps_ok:
+            raise UsageError("--device mps was asked for but MPS is not available; use --device cpu or auto")
+        if bf16:
+            raise UsageError("--bf16 is not supported on mps; drop --bf16")
     return torch.device(name)
+
+
+def bf16_autocast(device: torch.device, enabled: bool) -> contextlib.AbstractContextManager:
+    """bfloat16 autocast on ``device`` when ``enabled`` (``pick_device`` has checked it is supported)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
+
+
+def fused_adam(device: torch.device) -> bool:
+    """Adam's fused kernel (one kernel for all parameters, ~7x faster on this CPU) exists for CPU and CUDA."""
+    return device.type in ("cpu", "cuda")
 
 
 def seed_everything(seed: int, deterministic: bool) -> None:

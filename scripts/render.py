@@ -7,7 +7,7 @@
 It renders the emulator's RGB screen (not the 84x84 network input), one frame every
 ``--render-every`` agent steps, and prints each game's raw return. ``--model`` takes a model file
 (``final_model.pt``, ``best_model/best_model.pt``) or a training checkpoint. Classic-control tasks
-render too (``pip install pygame``); MP4 needs ``pip install imageio-ffmpeg``.
+render too and MP4 needs imageio-ffmpeg: both come with ``pip install -e ".[render]"``.
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ import imageio.v2 as imageio
 import numpy as np
 
 from dqn_core.atari import make_atari_env
-from dqn_core.envs import make_classic_env
+from dqn_core.envs import episode_stats, make_classic_env
 from dqn_core.errors import UsageError
-from dqn_core.evaluation import episode_stats, greedy_action
+from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import load_model
+from dqn_core.networks import describe
 from dqn_core.run import parse_args, pick_device
 
 
@@ -37,21 +38,21 @@ class Args:
     env_id: str | None = None
     """env to play (default: the one the model was trained on)"""
     max_steps: int = 1800
-    """agent steps to play in all (games are restarted until this is reached, or --games)"""
+    """agent steps to play in all, >= 1 (games are restarted until this is reached, or --games)"""
     games: int = 1
-    """stop after this many finished games"""
+    """stop after this many finished games, >= 1"""
     render_every: int = 6
-    """keep one screen every this many agent steps"""
+    """keep one screen every this many agent steps, >= 1"""
     fps: int = 20
-    """frames per second of the replay"""
+    """frames per second of the replay, in [1, 100]"""
     scale: int = 2
-    """integer upscaling of the screen"""
+    """integer upscaling of the screen, in [1, 16]"""
     epsilon: float = 0.0
-    """probability of a random action (0: greedy)"""
+    """probability of a random action, in [0, 1] (0: greedy)"""
     seed: int = 0
-    """seed of the env and the random actions"""
+    """seed of the env and the random actions, in [0, 4294967295]"""
     device: str = "cpu"
-    """auto, cpu, cuda or mps"""
+    """auto, cpu, cuda, cuda:N or mps"""
 
 
 if __name__ == "__main__":
@@ -59,23 +60,21 @@ if __name__ == "__main__":
     suffix = Path(args.output).suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise UsageError(f"--output must end in .gif or .mp4, got {args.output!r}")
-    if args.render_every < 1 or args.max_steps < 1 or args.scale < 1 or args.fps < 1 or args.games < 1:
-        raise UsageError("--render-every, --max-steps, --scale, --fps and --games must be >= 1")
     device = pick_device(args.device)
     q_network, saved = load_model(args.model, device)
     network = saved["network"]
     env_id = args.env_id or saved["env_id"]
+    pixels = network["kind"] == "nature_cnn"
     try:
-        if "in_channels" in network:
+        if pixels:
             env = make_atari_env(env_id, seed=args.seed, frame_stack=network["in_channels"], render_mode="rgb_array")
         else:
             env = make_classic_env(env_id, seed=args.seed, render_mode="rgb_array")
     except UsageError as err:
-        kind = "Atari CNN" if "in_channels" in network else "MLP for vector observations"
-        raise UsageError(f"{args.model} holds an {kind} and cannot play {env_id}: {err}") from None
+        raise UsageError(f"{args.model} holds {describe(network)} and cannot play {env_id}: {err}") from None
     n_actions = int(env.action_space.n)
     obs_shape = env.observation_space.shape
-    expected = (network["in_channels"], 84, 84) if "in_channels" in network else (network["obs_dim"],)
+    expected = (network["in_channels"], 84, 84) if pixels else (network["obs_dim"],)
     if network["n_actions"] != n_actions or tuple(obs_shape) != expected:
         raise UsageError(f"{args.model} was trained for {network['n_actions']} actions and observations "
                          f"{expected}; {env_id} has {n_actions} and {tuple(obs_shape)}")
@@ -88,7 +87,8 @@ if __name__ == "__main__":
             try:
                 screen = env.render()
             except gym.error.DependencyNotInstalled:  # gymnasium's classic-control renderer
-                raise UsageError(f"rendering {env_id} needs pygame: pip install pygame") from None
+                raise UsageError(f'rendering {env_id} needs pygame; install it with: pip install -e ".[render]"') \
+                    from None
             frames.append(cv2.resize(screen, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST))
         if rng.random() < args.epsilon:
             action = int(rng.integers(n_actions))
@@ -111,9 +111,9 @@ if __name__ == "__main__":
             imageio.mimsave(args.output, frames, duration=1000 / args.fps, loop=0)
         else:
             imageio.mimsave(args.output, frames, fps=args.fps)
-    except (ImportError, ValueError, RuntimeError) as err:
+    except (ImportError, ValueError, RuntimeError):
         if suffix == ".mp4":
-            raise UsageError(f"writing MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg ({err})") from None
+            raise UsageError('writing MP4 needs imageio-ffmpeg; install it with: pip install -e ".[render]"') from None
         raise
     print(f"wrote {len(frames)} frames to {args.output} ({Path(args.output).stat().st_size / 1e6:.2f} MB)")
     env.close()

@@ -1,8 +1,9 @@
-"""Running the training files and scripts as a user would: in a subprocess, from the repo root."""
+"""Running the training files and scripts as a user would: in a subprocess, or in this process (faster)."""
 
 from __future__ import annotations
 
 import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -17,9 +18,22 @@ CLASSIC_TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffe
 ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-size", "200", "--batch-size", "8",
               "--target-network-frequency", "50", "--eval-freq", "120", "--eval-episodes", "1",
               "--eval-max-steps", "30", "--checkpoint-freq", "120"]
+CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole"]
+ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari"]
+TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI}}
 
 
 def run(script: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT), DQN_PROGRESS_SECONDS="0.5")
     return subprocess.run([sys.executable, script, *args], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=timeout)
+
+
+def run_in_process(script: str, *args: str) -> None:
+    """Runs ``script``'s ``__main__`` block here, as ``python script args`` would; its errors propagate."""
+    saved_argv, saved_hook = sys.argv, sys.excepthook
+    sys.argv = [script, *args]
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    finally:
+        sys.argv, sys.excepthook = saved_argv, saved_hook  # parse_args installs its one-line hook

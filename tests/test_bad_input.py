@@ -9,12 +9,12 @@ Speed: a subprocess costs ~2 s of CPU, nearly all of it ``import torch``; on a b
 that is 3-4 s each. So every (file, case) pair is checked in this process, and a few cases run as
 a user would run them:
 
-- In-process, the flag matrix: each training file's own ``Args`` (imported: the files guard their
-  loop with ``if __name__ == "__main__":`` and the block starts with ``args = parse_args(Args)``,
-  which ``test_algo_parses_args_first`` checks) through ``parse_args``. The env-id matrix: the env
-  constructor each file calls. The faults found later (an unwritable ``--output-dir``, a checkpoint
-  that does not fit, the scripts' input checks): the file's ``__main__`` block run with
-  ``runpy``, from an empty working directory that must stay empty.
+- In-process, the flag matrix: generated from each file's own ``Args`` and ``dqn_core.run.RANGES``, so a
+  new numeric flag is covered (or the suite fails because it has no range): for each numeric field, values
+  just outside its range, and NaN for floats, through ``parse_args``. Then the cases that only fail together,
+  the device checks and the env ids: each file's ``__main__`` block run with ``runpy``, from an empty working
+  directory that must stay empty, with ``gymnasium.make`` made to fail so that a check that came too late
+  would show.
 - End to end, real subprocesses from the repository root (``E2E`` jobs): one flag case and one
   env-id case per family (classic, Atari), an unwritable ``--output-dir`` after the ALE has loaded a
   game, the checkpoint faults, and each script. Each must exit with code 2 and print exactly one
@@ -27,11 +27,12 @@ One tiny training run (a subprocess, shared by the module) makes the checkpoint 
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import functools
 import hashlib
 import importlib.util
 import random
-import runpy
 import subprocess
 import sys
 from collections.abc import Callable
@@ -39,20 +40,18 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import ModuleType
 
+import gymnasium as gym
 import pytest
 import torch
 
+import dqn_core.run
 import tests.fake_envs  # noqa: F401  (registers MultiDiscreteToy-v0 for the in-process env checks)
-from dqn_core.atari import make_atari_env
-from dqn_core.envs import make_classic_env
 from dqn_core.errors import CheckpointError, UsageError
-from dqn_core.run import parse_args
-from tests.helpers import run
+from dqn_core.run import RANGES, flag, numeric_fields, parse_args
+from tests.helpers import ATARI, CLASSIC, ROOT, run, run_in_process
 
-ROOT = Path(__file__).resolve().parents[1]
-CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole"]
-ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari"]
-ENV_MAKER = {**{algo: make_classic_env for algo in CLASSIC}, **{algo: make_atari_env for algo in ATARI}}
+SCRIPTS_WITH_ARGS = sorted([f"algos/{p.name}" for p in (ROOT / "algos").glob("*.py")] + ["scripts/render.py"])
+REQUIRED = {"scripts/render.py": ["--model", "m.pt"]}  # flags a script cannot parse without
 TOY_ENV = "tests.fake_envs:MultiDiscreteToy-v0"  # gym.make imports tests/fake_envs.py, which registers it
 WORKERS = 2  # subprocesses at once: the suite may share a busy machine
 TORCH_ADVICE = ("weights_only set to False", "arbitrary code execution", "will likely succeed")
@@ -60,7 +59,48 @@ TORCH_ADVICE = ("weights_only set to False", "arbitrary code execution", "will l
 
 # -- the cases ---------------------------------------------------------------------------------------------------------
 
-# case -> (extra args, texts the error line must contain)
+@functools.cache
+def script_module(path: str) -> ModuleType:
+    """A file imported under a name of its own; its ``__main__`` block does not run."""
+    spec = importlib.util.spec_from_file_location(f"bad_input_{Path(path).stem}", ROOT / path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # tyro reads the field types and docstrings through the module
+    spec.loader.exec_module(module)
+    return module
+
+
+def field_docstrings(path: str) -> dict[str, str]:
+    """The docstring under each field of the ``Args`` class in a file's source (what tyro shows in --help)."""
+    tree = ast.parse((ROOT / path).read_text())
+    cls = next(node for node in tree.body if isinstance(node, ast.ClassDef) and node.name == "Args")
+    docs = {}
+    for field, doc in zip(cls.body, cls.body[1:], strict=False):
+        if isinstance(field, ast.AnnAssign) and isinstance(doc, ast.Expr) and isinstance(doc.value, ast.Constant):
+            docs[field.target.id] = " ".join(str(doc.value.value).split())
+    return docs
+
+
+def out_of_range(field: dataclasses.Field) -> list[str]:
+    """Values just outside a numeric field's stated range (RANGES), as they would be typed."""
+    valid, is_int = RANGES[field.name], field.type in (int, "int")
+    step = 1 if is_int else 0.5
+    values = [valid.low if valid.above else valid.low - step]
+    if valid.high is not None:
+        values.append(valid.high + step)
+    if not is_int:
+        values.append(float("nan"))
+    return [str(int(v)) if is_int else repr(float(v)) for v in values]
+
+
+def args_class(path: str) -> type:
+    return script_module(path).Args
+
+
+NUMERIC_CASES = [(path, field.name, value) for path in SCRIPTS_WITH_ARGS for field in numeric_fields(args_class(path))
+                 if field.name in RANGES for value in out_of_range(field)]
+
+# case -> (extra args, texts the error line must contain): settings each in range but impossible together, and
+# the string flags
 FLAGS = {
     "batch-gt-buffer": (["--batch-size", "64", "--buffer-size", "32"], ["--batch-size"]),
     "learning-starts-ge-total": (["--learning-starts", "100", "--total-timesteps", "100", "--batch-size", "32"],
@@ -68,16 +108,22 @@ FLAGS = {
     # the first sample() would need more transitions than are stored
     "learning-starts-below-batch": (["--learning-starts", "10", "--batch-size", "32", "--buffer-size", "100",
                                      "--total-timesteps", "50"], ["--learning-starts"]),
-    "gamma": (["--gamma", "1.5"], ["--gamma"]),
-    "eval-freq": (["--eval-freq", "-5"], ["--eval-freq"]),
-    "checkpoint-freq": (["--checkpoint-freq", "-1"], ["--checkpoint-freq"]),
-    "eval-episodes": (["--eval-episodes", "0"], ["--eval-episodes"]),
-    "frame-stack": (["--frame-stack", "0"], ["--frame-stack"]),
+    "run-name-with-a-path": (["--run-name", "../elsewhere"], ["--run-name", "without path separators"]),
+    "exp-name-with-a-path": (["--exp-name", "a/b"], ["--exp-name"]),
+    "device-unknown": (["--device", "tpu"], ["--device must be auto, cpu, cuda, cuda:N or mps, got 'tpu'"]),
     "swanlab": (["--swanlab"], ["--swanlab"]),
     "no-optimize-memory-usage": (["--no-optimize-memory-usage"], ["--no-optimize-memory-usage"]),
 }
-ATARI_FLAGS = {"frame-stack", "swanlab", "no-optimize-memory-usage"}  # flags only the Atari files have
+ATARI_FLAGS = {"swanlab", "no-optimize-memory-usage"}  # flags only the Atari files have
 FLAG_PAIRS = [(algo, case) for algo in CLASSIC + ATARI for case in FLAGS if algo in ATARI or case not in ATARI_FLAGS]
+
+# case -> (extra args, texts): refused by pick_device, right after the flags, before any env
+DEVICES = {
+    "cuda-missing": (["--device", "cuda"], ["--device cuda was asked for but CUDA is not available"]),
+    "cuda-index": (["--device", "cuda:3"], ["--device cuda:3"]),
+    "mps-missing": (["--device", "mps"], ["MPS is not available"]),
+}
+DEVICE_PAIRS = [(algo, case) for algo in ("dqn_cartpole", "dueling_dqn_atari") for case in DEVICES]
 
 # family -> case -> (env id, texts the error line must contain)
 ENVS = {
@@ -150,16 +196,6 @@ def digests(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-@functools.cache
-def algo_module(algo: str) -> ModuleType:
-    """algos/<algo>.py imported under the name ``algos_<algo>``; its training loop does not run."""
-    spec = importlib.util.spec_from_file_location(f"algos_{algo}", ROOT / "algos" / f"{algo}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # tyro reads the field types and docstrings through the module
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture
 def main(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Callable[..., None]:
     """``main(script, *args)`` runs the script's ``__main__`` block here, as ``python script args`` would, from
@@ -167,12 +203,7 @@ def main(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Callable[..., None]
     cwd = tmp_path / "cwd"
     cwd.mkdir()
     monkeypatch.chdir(cwd)
-    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
-
-    def run_main(script: str, *args: str) -> None:
-        monkeypatch.setattr(sys, "argv", [script, *args])
-        runpy.run_path(str(ROOT / script), run_name="__main__")
-    return run_main
+    return run_in_process
 
 
 def refusal(main: Callable[..., None], script: str, *args: str) -> str:
@@ -204,12 +235,18 @@ def unwritable(folder: Path) -> Path:
 
 
 # The end-to-end runs: (file, flag case) and (file, env case), one of each per family.
-E2E_FLAGS = [("dueling_dqn_cartpole", "learning-starts-below-batch"), ("dqn_atari", "frame-stack")]
+E2E_FLAGS = {  # job -> (file, args, texts the error line must contain)
+    "dueling_dqn_cartpole-learning-starts-below-batch": ("dueling_dqn_cartpole", *FLAGS["learning-starts-below-batch"]),
+    "dqn_atari-frame-stack": ("dqn_atari", ["--frame-stack", "0"], ["--frame-stack must be in [1, 64], got 0"]),
+    "dqn_atari-buffer-beyond-memory": ("dqn_atari", ["--buffer-size", "1000000000"],
+                                       ["a replay buffer of 1,000,000,000 transitions needs 7,",
+                                        "largest --buffer-size"]),
+}
 E2E_ENVS = [("double_dqn_cartpole", "atari-pixels"), ("double_dqn_atari", "env-typo")]
 E2E_UNWRITABLE = "dueling_dqn_atari"  # the run folder is made after the envs: the ALE has loaded a game
 
-for _algo, _case in E2E_FLAGS:
-    job(f"{_algo}-{_case}")(lambda d, _, a=_algo, c=_case: [f"algos/{a}.py", *FLAGS[c][0], "--output-dir", f"{d}/out"])
+for _job, (_algo, _args, _) in E2E_FLAGS.items():
+    job(_job)(lambda d, _, a=_algo, x=_args: [f"algos/{a}.py", *x, "--output-dir", f"{d}/out"])
 for _algo, _case in E2E_ENVS:
     job(f"{_algo}-{_case}")(lambda d, _, a=_algo, c=_case: [f"algos/{a}.py", "--env-id", ENVS[family(a)][c][0],
                                                              "--output-dir", f"{d}/out"])
@@ -303,36 +340,75 @@ def shared(background: Background) -> dict:
 
 # -- in-process: training files, flags and env ids (every file, every case) -------------------------------------------
 
-@pytest.mark.parametrize("algo", CLASSIC + ATARI)
-def test_algo_parses_args_first(algo: str):
-    """What the in-process checks rely on: the loop is guarded, parses first, and makes its envs with ENV_MAKER.
+@pytest.fixture
+def no_envs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Any env made from here on fails the test: the checks under test must come before."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("an env was made before the bad input was refused")
+    monkeypatch.setattr(gym, "make", refuse)
 
-    Only the denormal flush comes before parsing: set after torch has started its worker threads, it
-    does not reach them, and Adam's step stays ~13x slower (benchmarks/denormals.py)."""
-    source = (ROOT / "algos" / f"{algo}.py").read_text()
-    main = source[source.index('\nif __name__ == "__main__":\n'):].splitlines()[2:5]
-    assert main[0].lstrip().startswith("#") and main[1:] == ["    torch.set_flush_denormal(True)",
-                                                             "    args = parse_args(Args)"]
-    assert f"{ENV_MAKER[algo].__name__}(args.env_id" in source
-    assert hasattr(algo_module(algo), "Args")
+
+@pytest.mark.parametrize("algo", CLASSIC + ATARI)
+def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypatch: pytest.MonkeyPatch,
+                                                               no_envs: None, algo: str):
+    """What the in-process checks rely on, checked by behaviour: the loop is guarded by ``__main__``, and the
+    denormal flush comes before the flags are parsed (set after torch has started its worker threads, it does
+    not reach them, and Adam's step stays ~13x slower: benchmarks/denormals.py)."""
+    calls = []
+    monkeypatch.setattr(torch, "set_flush_denormal", lambda on: calls.append(("flush", on)))
+
+    def parse(cls):
+        calls.append(("parse", cls.__name__))
+        raise UsageError("stop here")
+    monkeypatch.setattr(dqn_core.run, "parse_args", parse)
+    script_module(f"algos/{algo}.py")  # importing runs nothing
+    assert calls == []
+    with pytest.raises(UsageError, match="stop here"):
+        main(f"algos/{algo}.py")
+    assert calls == [("flush", True), ("parse", "Args")]
+
+
+@pytest.mark.parametrize("path", SCRIPTS_WITH_ARGS)
+def test_every_numeric_flag_states_its_range(path: str):
+    docs = field_docstrings(path)
+    for field in numeric_fields(args_class(path)):
+        assert field.name in RANGES, f"{path}: {flag(field.name)} has no range in dqn_core.run.RANGES"
+        assert RANGES[field.name].text in docs[field.name], \
+            f"{path}: the docstring of {flag(field.name)} does not say {RANGES[field.name].text!r}"
+        assert getattr(args_class(path)(*REQUIRED.get(path, [])[1:]), field.name) in RANGES[field.name], \
+            f"{path}: the default of {flag(field.name)} is outside its own range"
+
+
+@pytest.mark.parametrize(("path", "name", "value"), NUMERIC_CASES)
+def test_every_numeric_flag_refuses_values_outside_its_range(monkeypatch: pytest.MonkeyPatch, path: str,
+                                                             name: str, value: str):
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
+    monkeypatch.setattr(sys, "argv", [path, *REQUIRED.get(path, []), flag(name), value])
+    with pytest.raises(UsageError) as refused:
+        parse_args(args_class(path))
+    assert one_line(refused.value) == f"{flag(name)} must be {RANGES[name].text}, got {value}"
 
 
 @pytest.mark.parametrize(("algo", "case"), FLAG_PAIRS)
-def test_algo_rejects_bad_flag(monkeypatch: pytest.MonkeyPatch, algo: str, case: str):
+def test_algo_rejects_bad_flag(main, no_envs: None, algo: str, case: str):
     args, texts = FLAGS[case]
-    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
-    monkeypatch.setattr(sys, "argv", [f"algos/{algo}.py", *args])
-    with pytest.raises(UsageError) as refused:
-        parse_args(algo_module(algo).Args)
-    assert_mentions(one_line(refused.value), *texts)
+    assert_mentions(refusal(main, f"algos/{algo}.py", *args), *texts)
+
+
+@pytest.mark.parametrize(("algo", "case"), DEVICE_PAIRS)
+def test_algo_rejects_a_device_it_cannot_use_before_any_env(main, no_envs: None, algo: str, case: str):
+    if torch.cuda.is_available() or torch.backends.mps.is_available():
+        pytest.skip("this machine has a GPU: the unavailable-device cases do not apply")
+    args, texts = DEVICES[case]
+    assert_mentions(refusal(main, f"algos/{algo}.py", *args), *texts)
 
 
 @pytest.mark.parametrize(("algo", "case"), ENV_PAIRS)
-def test_algo_rejects_bad_env_id(algo: str, case: str):
+def test_algo_rejects_bad_env_id(main, tmp_path: Path, algo: str, case: str):
     env_id, texts = ENVS[family(algo)][case]
-    with pytest.raises(UsageError) as refused:
-        ENV_MAKER[algo](env_id).close()
-    assert_mentions(one_line(refused.value), *texts)
+    line = refusal(main, f"algos/{algo}.py", "--env-id", env_id, "--output-dir", str(tmp_path / "out"))
+    assert_mentions(line, *texts)
+    assert_empty_or_absent(tmp_path / "out")
 
 
 @pytest.mark.parametrize("algo", CLASSIC + ATARI)
@@ -365,10 +441,11 @@ def test_plot_curves_no_run_folders(main, tmp_path: Path):
 # -- in-process, with the shared run: checkpoints, resume, render, plot ---------------------------------------------
 
 def test_checkpoints_load_with_weights_only(shared: dict):
-    for path in (shared["checkpoint"], shared["model"]):
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        assert isinstance(state, dict) and "q_network" in state and state["algo"] == "dqn_cartpole"
-    assert "args" in torch.load(shared["checkpoint"], map_location="cpu", weights_only=True)
+    model = torch.load(shared["model"], map_location="cpu", weights_only=True)
+    assert isinstance(model, dict) and "q_network" in model and model["algo"] == "dqn_cartpole"
+    checkpoint = torch.load(shared["checkpoint"], map_location="cpu", weights_only=True)
+    assert checkpoint["algo"] == "dqn_cartpole" and "args" in checkpoint
+    assert sorted(checkpoint["parts"]) == ["buffer", "env", "optimizer", "q_network", "rng", "target_network"]
 
 
 @pytest.mark.parametrize("kind", ["truncated", "random-bytes"])
@@ -439,10 +516,9 @@ def test_plot_curves_output_unknown_format(main, shared: dict, tmp_path: Path):
 
 # -- end to end: the background subprocesses (last: they have run meanwhile) ----------------------------------------
 
-@pytest.mark.parametrize("job", [f"{algo}-{case}" for algo, case in E2E_FLAGS])
+@pytest.mark.parametrize("job", list(E2E_FLAGS))
 def test_e2e_bad_flag(background: Background, job: str):
-    case = next(c for a, c in E2E_FLAGS if job == f"{a}-{c}")
-    assert_mentions(error_line(background.result(job)), *FLAGS[case][1])
+    assert_mentions(error_line(background.result(job)), *E2E_FLAGS[job][2])
     assert_empty_or_absent(background.folder(job) / "out")
 
 

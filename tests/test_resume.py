@@ -1,15 +1,18 @@
-"""Exact resume, kill -9 recovery, full-game evaluation, safe checkpoint writes, divergence stop."""
+"""Resume (every file, with and without a saved buffer), run folders, kill -9 recovery, full-game evaluation,
+safe checkpoint writes, the divergence stop."""
 
 from __future__ import annotations
 
 import copy
 import csv
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,12 +21,12 @@ import torch
 from dqn_core.atari import make_atari_env
 from dqn_core.buffers import ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.envs import make_classic_env
-from dqn_core.errors import CheckpointError, TrainingDiverged
-from dqn_core.evaluation import episode_stats, evaluate
+from dqn_core.envs import episode_stats, make_classic_env
+from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
+from dqn_core.evaluation import evaluate
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN, QNetwork
-from tests.helpers import ROOT, run
+from tests.helpers import ATARI, CLASSIC, ROOT, TINY, run, run_in_process
 
 CARTPOLE = ["--total-timesteps", "2000", "--learning-starts", "500", "--buffer-size", "1000", "--batch-size", "32",
             "--train-frequency", "2", "--target-network-frequency", "100", "--eval-freq", "1000",
@@ -31,60 +34,86 @@ CARTPOLE = ["--total-timesteps", "2000", "--learning-starts", "500", "--buffer-s
 
 
 def weights(path):
-    return load_checkpoint(path)["q_network"]
+    saved = load_checkpoint(path)
+    return saved["q_network"] if "q_network" in saved else saved["parts"]["q_network"]
+
+
+def same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def without_buffer(path: Path, out: Path) -> Path:
+    """A copy of a checkpoint as if it had been saved without --save-buffer."""
+    saved = load_checkpoint(path)
+    saved["parts"]["buffer"] = None
+    save_checkpoint(out, saved)
+    return out
+
+
+# -- every training file resumes both ways ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def base_runs(tmp_path_factory):
+    """Each training file once, uninterrupted, with the buffer in its checkpoints."""
+    out = tmp_path_factory.mktemp("base")
+    for algo in CLASSIC + ATARI:
+        run_in_process(f"algos/{algo}.py", *TINY[algo], "--save-buffer", "--torch-deterministic", "--device", "cpu",
+                       "--output-dir", str(out), "--run-name", algo)
+    return out
+
+
+@pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
+@pytest.mark.parametrize("algo", CLASSIC + ATARI)
+def test_every_file_resumes_with_and_without_a_saved_buffer(base_runs, tmp_path, capsys, algo, with_buffer):
+    half = {**{a: 300 for a in CLASSIC}, **{a: 120 for a in ATARI}}[algo]
+    checkpoint = base_runs / algo / "checkpoints" / f"{algo}_{half}_steps.pt"
+    if not with_buffer:
+        checkpoint = without_buffer(checkpoint, tmp_path / "no_buffer.pt")
+    capsys.readouterr()
+    run_in_process(f"algos/{algo}.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path), "--run-name", "r")
+    out = capsys.readouterr().out
+    resumed = weights(tmp_path / "r" / "final_model.pt")
+    if with_buffer:  # exact: the same weights and evaluations as the run that was never interrupted
+        assert f"at step {half}: replay buffer restored" in out and "env restored mid-episode" in out
+        assert same_weights(resumed, weights(base_runs / algo / "final_model.pt"))
+        assert (tmp_path / "r" / "eval.csv").read_text() == (base_runs / algo / "eval.csv").read_text()
+    else:  # a new episode, the buffer refilled, then training again
+        assert f"at step {half}: the checkpoint holds no replay buffer" in out
+        assert not same_weights(resumed, weights(checkpoint))
 
 
 def test_cartpole_half_plus_resume_equals_uninterrupted_bit_for_bit(tmp_path):
+    """The same as above, end to end in subprocesses, as a user runs it."""
     whole = run("algos/dqn_cartpole.py", *CARTPOLE, "--save-buffer", "--output-dir", str(tmp_path), "--run-name", "a")
     assert whole.returncode == 0, whole.stderr[-2000:]
     half = tmp_path / "a" / "checkpoints" / "dqn_cartpole_1000_steps.pt"
     resumed = run("algos/dqn_cartpole.py", "--resume", str(half), "--run-name", "b")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "resumed from" in resumed.stdout and "at step 1000" in resumed.stdout
-    a, b = weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt")
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert "resumed from" in resumed.stdout and "at step 1000: replay buffer restored" in resumed.stdout
+    assert same_weights(weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt"))
     assert (tmp_path / "a" / "eval.csv").read_text() == (tmp_path / "b" / "eval.csv").read_text()
 
 
-def test_resume_without_saved_buffer_refills_then_trains(tmp_path):
-    first = run("algos/dqn_cartpole.py", *CARTPOLE, "--total-timesteps", "3000", "--output-dir", str(tmp_path),
-                "--run-name", "a")
-    assert first.returncode == 0, first.stderr[-2000:]
-    ckpt = load_checkpoint(tmp_path / "a" / "checkpoints" / "dqn_cartpole_1000_steps.pt")
-    assert ckpt["buffer"] is None
-    half = tmp_path / "a" / "checkpoints" / "dqn_cartpole_1000_steps.pt"
-    resumed = run("algos/dqn_cartpole.py", "--resume", str(half), "--run-name", "b")
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    b = weights(tmp_path / "b" / "final_model.pt")
-    at_resume = ckpt["q_network"]
-    assert not all(torch.equal(b[k], at_resume[k]) for k in b)  # it trained again after the refill
-
-
-def test_atari_resume_restores_buffer_and_weights(tmp_path):
+def test_atari_resume_without_a_saved_buffer_starts_a_new_game(tmp_path):
+    """The seed's long command saves no buffer; its checkpoints must resume (they once failed on the first add)."""
     args = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size", "300", "--batch-size", "8",
             "--eval-freq", "0", "--eval-episodes", "1", "--eval-max-steps", "20", "--checkpoint-freq", "200",
-            "--save-buffer", "--device", "cpu"]
+            "--device", "cpu"]
     whole = run("algos/dqn_atari.py", *args, "--output-dir", str(tmp_path), "--run-name", "a")
     assert whole.returncode == 0, whole.stderr[-2000:]
     half = tmp_path / "a" / "checkpoints" / "dqn_atari_200_steps.pt"
-    # Resumed with nothing left to do, the run saves exactly what it loaded as its final model.
-    at_once = run("algos/dqn_atari.py", "--resume", str(half), "--total-timesteps", "200", "--run-name", "b")
-    assert at_once.returncode == 0, at_once.stderr[-2000:]
     saved = load_checkpoint(half)
-    loaded = weights(tmp_path / "b" / "final_model.pt")
-    assert all(torch.equal(loaded[k], saved["q_network"][k]) for k in loaded)
-    # Resumed to the end, the buffer (every frame, action, reward, flag) matches the uninterrupted run's.
-    rest = run("algos/dqn_atari.py", "--resume", str(half), "--run-name", "c")
+    assert saved["parts"]["buffer"] is None and saved["parts"]["env"]["ale"].dtype == torch.uint8
+    rest = run("algos/dqn_atari.py", "--resume", str(half), "--run-name", "b")
     assert rest.returncode == 0, rest.stderr[-2000:]
-    a = load_checkpoint(tmp_path / "a" / "checkpoints" / "dqn_atari_400_steps.pt")["buffer"]
-    c = load_checkpoint(tmp_path / "c" / "checkpoints" / "dqn_atari_400_steps.pt")["buffer"]
-    for key, value in a.items():
-        if isinstance(value, torch.Tensor):
-            assert torch.equal(value, c[key]), key
-        elif key != "rng":
-            assert value == c[key], key
-    # An env state from differently built wrappers (an older layer order) stops the resume in one line.
-    saved["env"]["wrappers"][5], saved["env"]["wrappers"][6] = saved["env"]["wrappers"][6], saved["env"]["wrappers"][5]
+    assert "holds no replay buffer" in rest.stdout and "a new episode starts" in rest.stdout
+    assert not same_weights(weights(tmp_path / "b" / "final_model.pt"), saved["parts"]["q_network"])
+    # An env state from differently built wrappers (an older layer order) stops a resume in one line.
+    buffered = run("algos/dqn_atari.py", *args, "--save-buffer", "--output-dir", str(tmp_path), "--run-name", "c")
+    assert buffered.returncode == 0, buffered.stderr[-2000:]
+    saved = load_checkpoint(tmp_path / "c" / "checkpoints" / "dqn_atari_200_steps.pt")
+    wrappers = saved["parts"]["env"]["wrappers"]
+    wrappers[5], wrappers[6] = wrappers[6], wrappers[5]
     save_checkpoint(tmp_path / "old.pt", saved)
     old = run("algos/dqn_atari.py", "--resume", str(tmp_path / "old.pt"), "--run-name", "d")
     assert old.returncode == 2
@@ -92,6 +121,45 @@ def test_atari_resume_restores_buffer_and_weights(tmp_path):
                                                "built wrappers (an older dqn version?); resume it with the version "
                                                "that wrote it"]
     assert not (tmp_path / "d").exists()
+
+
+def test_a_checkpoint_of_the_older_layout_is_refused_in_one_line(tmp_path):
+    save_checkpoint(tmp_path / "v1.pt", {"q_network": {}, "network": {}, "algo": "dqn_cartpole", "args": {},
+                                         "step": 5, "buffer": None})
+    with pytest.raises(CheckpointError, match="older version of dqn .checkpoint format 1, this version reads 2"):
+        run_in_process("algos/dqn_cartpole.py", "--resume", str(tmp_path / "v1.pt"), "--output-dir", str(tmp_path))
+
+
+# -- run folders ----------------------------------------------------------------------------------------------------
+
+def test_resume_never_overwrites_later_training(base_runs, tmp_path, capsys):
+    """An earlier checkpoint branches off only into a new folder; the latest one continues its own run."""
+    source = base_runs / "dqn_cartpole"
+    out = tmp_path / "runs"
+    shutil.copytree(source, out / "r")  # a run folder that has moved since it was written
+    first = out / "r" / "checkpoints" / "dqn_cartpole_300_steps.pt"
+    before = {p: p.read_bytes() for p in (out / "r").rglob("*") if p.is_file()}
+    with pytest.raises(UsageError) as refused:
+        run_in_process("algos/dqn_cartpole.py", "--resume", str(first))
+    assert str(refused.value) == (f"{first} is at step 300, but its run folder already holds later training "
+                                  "(dqn_cartpole_600_steps.pt, final_model.pt); pass --run-name <new folder> to "
+                                  "branch off from it")
+    assert before == {p: p.read_bytes() for p in (out / "r").rglob("*") if p.is_file()}
+    run_in_process("algos/dqn_cartpole.py", "--resume", str(first), "--run-name", "branch")
+    assert (out / "branch" / "final_model.pt").is_file()  # the folder is the checkpoint's, even though it moved
+    # The latest checkpoint continues its run in place; eval rows written after it are done again.
+    latest = out / "r" / "checkpoints" / "dqn_cartpole_600_steps.pt"
+    (out / "r" / "final_model.pt").unlink()
+    with (out / "r" / "eval.csv").open("a") as f:
+        f.write("900,1.0,0.0,1.0,2\n")  # as if a killed run had evaluated once more
+    capsys.readouterr()
+    run_in_process("algos/dqn_cartpole.py", "--resume", str(latest), "--total-timesteps", "900")
+    assert "run folder: " + str(out / "r") in capsys.readouterr().out
+    with (out / "r" / "eval.csv").open() as f:
+        assert [int(row["step"]) for row in csv.DictReader(f)] == [300, 600, 900]
+    # A new run never writes into a folder that holds a run.
+    with pytest.raises(UsageError, match="already holds a run; choose another --run-name"):
+        run_in_process("algos/dqn_cartpole.py", *TINY["dqn_cartpole"], "--output-dir", str(out), "--run-name", "r")
 
 
 def test_kill_9_then_resume_loses_at_most_one_checkpoint_interval(tmp_path):
@@ -119,6 +187,21 @@ def test_kill_9_then_resume_loses_at_most_one_checkpoint_interval(tmp_path):
     assert steps == [latest_step + 2000]
 
 
+def test_a_saved_buffer_is_read_from_the_file_not_copied_into_memory(tmp_path):
+    """Checkpoints are memory-mapped: loading one holds no second copy of a saved buffer (7.2 GB at 1M)."""
+    def anonymous_bytes() -> int:
+        status = Path("/proc/self/status").read_text()
+        return int(next(line for line in status.splitlines() if line.startswith("RssAnon:")).split()[1]) * 1024
+
+    save_checkpoint(tmp_path / "big.pt", {"parts": {"buffer": {"frames": np.ones(200 * 2**20, np.uint8)}}})
+    before = anonymous_bytes()
+    frames = load_checkpoint(tmp_path / "big.pt")["parts"]["buffer"]["frames"]
+    assert anonymous_bytes() - before < 20 * 2**20
+    assert int(frames[-1]) == 1 and frames.shape == (200 * 2**20,)
+
+
+# -- evaluation, writes, divergence -------------------------------------------------------------------------------
+
 def test_eval_plays_full_games_through_life_losses():
     env = make_atari_env("BreakoutNoFrameskip-v4", seed=0)
     stats = episode_stats(env)
@@ -137,6 +220,11 @@ def test_eval_plays_full_games_through_life_losses():
     assert len(result.returns) == 2 and all(length > 0 for length in result.lengths)
     # A game of Breakout lasts through all 5 lives, far longer than one life does.
     assert min(result.lengths) > 5 * 4 * 20
+    # A capped game counts what it scored so far; the next one is a new game, not the capped one's next life.
+    capped = evaluate(env, NatureCNN(4), episodes=2, device=torch.device("cpu"), epsilon=1.0, seed=3, max_steps=30)
+    assert capped.lengths[0] < min(result.lengths) and len(resets) == 3 + 3
+    with pytest.raises(ValueError, match="max_steps >= 1"):
+        evaluate(env, NatureCNN(4), episodes=1, device=torch.device("cpu"), max_steps=0)
 
 
 def test_a_failing_write_never_replaces_a_good_checkpoint(tmp_path, monkeypatch):
@@ -178,16 +266,24 @@ class _Args:
 
 def test_non_finite_loss_stops_with_a_marked_checkpoint(tmp_path):
     net = QNetwork(4, 2)
-    args = _Args(output_dir=str(tmp_path))
-    exp = Experiment(args, "dqn_cartpole", net, copy.deepcopy(net), torch.optim.Adam(net.parameters()),
-                     ReplayBuffer(10, (4,)), make_classic_env("CartPole-v1"), make_classic_env("CartPole-v1"),
-                     np.random.default_rng(0), torch.device("cpu"))
-    obs, _ = exp.start()
-    exp.after_step(1, obs, 1.0)
-    exp.log_train(100, torch.tensor(1.0), torch.tensor([0.5]))  # finite: fine
-    with pytest.raises(TrainingDiverged, match="step 200.*learning rate"):
-        exp.log_train(200, torch.tensor(float("nan")), torch.tensor([0.5]))
+    env = make_classic_env("CartPole-v1")
+    parts = {"q_network": net, "target_network": copy.deepcopy(net), "optimizer": torch.optim.Adam(net.parameters()),
+             "rng": np.random.default_rng(0), "env": env, "buffer": ReplayBuffer(10, (4,))}
+    exp = Experiment(_Args(output_dir=str(tmp_path)), "dqn_cartpole", parts, make_classic_env("CartPole-v1"),
+                     torch.device("cpu"))
+    assert exp.start() == 0
+    obs, _ = env.reset(seed=0)
+    exp.log_train(torch.tensor(1.0), torch.tensor([0.5]))
+    exp.after_step(100, obs, 1.0)  # finite: fine
+    # The check runs every 100 steps whatever the train frequency: an update at step 137 is checked at 200.
+    exp.log_train(torch.tensor(float("nan")), torch.tensor([0.5]))
+    exp.after_step(150, obs, 1.0)
+    obs = env.step(0)[0]
+    with pytest.raises(TrainingDiverged, match="by step 200.*learning rate"):
+        exp.after_step(200, obs, 1.0)
     marked = tmp_path / "r" / "checkpoints" / "dqn_cartpole_200_steps_nonfinite.pt"
-    assert load_checkpoint(marked)["nonfinite"] is True
+    saved = load_checkpoint(marked)
+    assert saved["nonfinite"] is True and saved["step"] == 200
+    assert np.array_equal(saved["run"]["obs"].numpy(), obs)  # the obs the env was at, as in any checkpoint
     result = run("algos/dqn_cartpole.py", "--resume", str(marked))
     assert result.returncode == 2 and "non-finite" in result.stderr and "Traceback" not in result.stderr

@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import csv
 
+import ale_py
 import imageio.v2 as imageio
 import pytest
-import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dqn_core.checkpoint import load_checkpoint
-from tests.helpers import ATARI_TINY, CLASSIC_TINY, run
+from tests.helpers import ATARI_TINY, TINY, run
 
-ALGOS = {
-    "dqn_cartpole": CLASSIC_TINY,
-    "double_dqn_cartpole": CLASSIC_TINY,
-    "dueling_dqn_cartpole": CLASSIC_TINY,
-    "dqn_atari": ATARI_TINY,
-    "double_dqn_atari": ATARI_TINY,
-    "dueling_dqn_atari": ATARI_TINY,
-}
+ALGOS = TINY
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +45,23 @@ def test_training_file_runs_and_writes_the_run_layout(runs, algo):
     assert model["algo"] == algo and model["network"]["dueling"] == algo.startswith("dueling")
 
 
-def test_atari_logs_full_game_returns(runs):
-    """Pong has no lives, so each logged episode is a whole game scored from -21 to 21."""
-    out, done = runs
-    assert done["dqn_atari"].returncode == 0
-    ckpt = load_checkpoint(out / "dqn_atari" / "checkpoints" / "dqn_atari_240_steps.pt")
-    assert ckpt["env"]["ale"].dtype == torch.uint8 and ckpt["buffer"] is None
+def test_atari_logs_full_game_returns(tmp_path):
+    """Breakout has 5 lives: each logged episode must be a whole game (all lives, raw score), not one life."""
+    result = run("algos/dqn_atari.py", *ATARI_TINY, "--env-id", "BreakoutNoFrameskip-v4", "--total-timesteps", "480",
+                 "--output-dir", str(tmp_path), "--run-name", "b")
+    assert result.returncode == 0, result.stderr[-2000:]
+    events = EventAccumulator(str(tmp_path / "b" / "tb"))
+    events.Reload()
+    lengths = [int(e.value) for e in events.Scalars("charts/episodic_length")]
+    returns = [e.value for e in events.Scalars("charts/episodic_return")]
+    assert len(lengths) >= 2  # a random game lasts ~150 agent steps
+    # The emulator's own frame counter, from the env state the last checkpoint holds: every frame played since
+    # the env was made belongs to a logged game or to the game still going. Logging single lives would count
+    # frames several times over.
+    ale = ale_py.ALEState(load_checkpoint(tmp_path / "b" / "checkpoints" / "dqn_atari_480_steps.pt")
+                          ["parts"]["env"]["ale"].numpy().tobytes())
+    assert sum(lengths) + ale.getEpisodeFrameNumber() == ale.getFrameNumber()
+    assert all(r >= 0 and r == int(r) for r in returns)  # raw Breakout scores: whole bricks, never clipped to -1
 
 
 def test_render_writes_a_gif_of_the_rgb_screen(runs, tmp_path):
