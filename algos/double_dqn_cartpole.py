@@ -85,7 +85,7 @@ class Args:
 
 
 if __name__ == "__main__":
-    # Adam's state decays into denormal floats, ~13x slower on x86; set this before torch starts threads
+    # Adam's state decays into denormal floats, ~14x slower on x86; set this before torch starts threads
     torch.set_flush_denormal(True)
     args = parse_args(Args)
     device = pick_device(args.device, bf16=args.bf16)

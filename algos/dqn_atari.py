@@ -91,11 +91,11 @@ class Args:
     optimize_memory_usage: bool = True
     """accepted for SB3-style command lines: this buffer always stores each frame once"""
     swanlab: bool = False
-    """accepted for the seed's command lines (--no-swanlab); logging is TensorBoard only"""
+    """accepted so that SB3-style command lines run unchanged (--no-swanlab); logging is TensorBoard only"""
 
 
 if __name__ == "__main__":
-    # Adam's state decays into denormal floats, ~13x slower on x86; set this before torch starts threads
+    # Adam's state decays into denormal floats, ~14x slower on x86; set this before torch starts threads
     torch.set_flush_denormal(True)
     args = parse_args(Args)
     device = pick_device(args.device, bf16=args.bf16)

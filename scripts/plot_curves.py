@@ -2,13 +2,15 @@
 
     python scripts/plot_curves.py runs/PongNoFrameskip-v4__dqn_atari__1__* --output pong.png
 
-Each RUN_DIR must hold the ``eval.csv`` the training files write. Needs matplotlib
-(``pip install -e ".[plot]"``).
+Each RUN_DIR must hold the ``eval.csv`` the training files write. ``--return-range LOW HIGH`` clips
+the shaded +-std band to the returns the game can give (Pong: -21 21), so it never shows scores that
+cannot happen. Needs matplotlib (``pip install -e ".[plot]"``).
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +28,8 @@ class Args:
     """image to write (.png, .svg, .pdf)"""
     title: str = ""
     """figure title"""
+    return_range: tuple[float, float] | None = None
+    """LOW HIGH: the lowest and highest return an episode can have; the std band is clipped to it"""
 
 
 def read_eval_csv(run_dir: str) -> tuple[list[float], list[float], list[float]]:
@@ -46,6 +50,9 @@ if __name__ == "__main__":
         raise UsageError("give at least one run folder (with an eval.csv) to plot")
     if Path(args.output).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise UsageError(f"--output must end in .png, .svg or .pdf, got {args.output!r}")
+    if args.return_range is not None and not args.return_range[0] < args.return_range[1]:
+        raise UsageError(f"--return-range needs LOW < HIGH, got {args.return_range[0]:g} {args.return_range[1]:g}")
+    low, high = args.return_range or (-math.inf, math.inf)
     curves = {Path(d).name: read_eval_csv(d) for d in args.run_dirs}
     try:
         import matplotlib
@@ -57,8 +64,8 @@ if __name__ == "__main__":
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for name, (steps, mean, std) in curves.items():
         line, = ax.plot(steps, mean, marker="o", label=name)
-        ax.fill_between(steps, [m - s for m, s in zip(mean, std, strict=True)],
-                        [m + s for m, s in zip(mean, std, strict=True)], color=line.get_color(), alpha=0.2)
+        ax.fill_between(steps, [max(m - s, low) for m, s in zip(mean, std, strict=True)],
+                        [min(m + s, high) for m, s in zip(mean, std, strict=True)], color=line.get_color(), alpha=0.2)
     ax.set_xlabel("training steps")
     ax.set_ylabel("mean eval return (+- std)")
     ax.set_title(args.title)

@@ -353,7 +353,7 @@ def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypat
                                                                no_envs: None, algo: str):
     """What the in-process checks rely on, checked by behaviour: the loop is guarded by ``__main__``, and the
     denormal flush comes before the flags are parsed (set after torch has started its worker threads, it does
-    not reach them, and Adam's step stays ~13x slower: benchmarks/denormals.py)."""
+    not reach them, and Adam's step stays ~14x slower: benchmarks/denormals.py)."""
     calls = []
     monkeypatch.setattr(torch, "set_flush_denormal", lambda on: calls.append(("flush", on)))
 
@@ -512,6 +512,13 @@ def test_plot_curves_output_unknown_format(main, shared: dict, tmp_path: Path):
     line = refusal(main, "scripts/plot_curves.py", str(shared["run_dir"]), "--output", str(tmp_path / "c.txt"))
     assert_mentions(line, ".png", ".svg", ".pdf")
     assert not (tmp_path / "c.txt").exists()
+
+
+def test_plot_curves_return_range_must_be_ordered(main, shared: dict, tmp_path: Path):
+    line = refusal(main, "scripts/plot_curves.py", str(shared["run_dir"]), "--return-range", "21", "-21",
+                   "--output", str(tmp_path / "c.png"))
+    assert_mentions(line, "--return-range needs LOW < HIGH, got 21 -21")
+    assert not (tmp_path / "c.png").exists()
 
 
 # -- end to end: the background subprocesses (last: they have run meanwhile) ----------------------------------------

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 
+import tests.fake_envs  # noqa: F401  (registers DriftToy-v0)
 from dqn_core.atari import make_atari_env
 from dqn_core.buffers import ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
@@ -95,7 +96,7 @@ def test_cartpole_half_plus_resume_equals_uninterrupted_bit_for_bit(tmp_path):
 
 
 def test_atari_resume_without_a_saved_buffer_starts_a_new_game(tmp_path):
-    """The seed's long command saves no buffer; its checkpoints must resume (they once failed on the first add)."""
+    """The long Pong command saves no buffer; its checkpoints must resume (they once failed on the first add)."""
     args = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size", "300", "--batch-size", "8",
             "--eval-freq", "0", "--eval-episodes", "1", "--eval-max-steps", "20", "--checkpoint-freq", "200",
             "--device", "cpu"]
@@ -121,6 +122,25 @@ def test_atari_resume_without_a_saved_buffer_starts_a_new_game(tmp_path):
                                                "built wrappers (an older dqn version?); resume it with the version "
                                                "that wrote it"]
     assert not (tmp_path / "d").exists()
+
+
+def test_an_env_that_cannot_be_restored_starts_a_new_episode_after_the_saved_buffer(tmp_path, capsys):
+    toy = "tests.fake_envs:DriftToy-v0"  # episodes of 20 steps; its state cannot be captured, like LunarLander's
+    args = ["--env-id", toy, "--total-timesteps", "60", "--learning-starts", "16", "--batch-size", "8",
+            "--buffer-size", "100", "--eval-freq", "0", "--eval-max-steps", "30", "--checkpoint-freq", "30",
+            "--save-buffer", "--output-dir", str(tmp_path)]
+    run_in_process("algos/dqn_cartpole.py", *args, "--run-name", "a")
+    checkpoint = tmp_path / "a" / "checkpoints" / "dqn_cartpole_30_steps.pt"
+    assert load_checkpoint(checkpoint)["parts"]["env"] is None
+    capsys.readouterr()
+    run_in_process("algos/dqn_cartpole.py", "--resume", str(checkpoint), "--run-name", "b")
+    assert "replay buffer restored (30 transitions); this env cannot be restored, a new episode starts" \
+        in capsys.readouterr().out
+    uninterrupted = load_checkpoint(tmp_path / "a" / "checkpoints" / "dqn_cartpole_60_steps.pt")["parts"]["buffer"]
+    resumed = load_checkpoint(tmp_path / "b" / "checkpoints" / "dqn_cartpole_60_steps.pt")["parts"]["buffer"]
+    # step 30 was 10 steps into an episode: the resumed buffer marks it cut off there, then a new episode starts
+    assert not uninterrupted["truncated"][29] and resumed["truncated"][29] and not resumed["terminated"][29]
+    assert resumed["obs"][30].tolist() == [0.0, 0.0] and uninterrupted["obs"][30][0] == 10.0
 
 
 def test_a_checkpoint_of_the_older_layout_is_refused_in_one_line(tmp_path):

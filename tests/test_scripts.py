@@ -80,7 +80,7 @@ def test_plot_curves(runs, tmp_path):
     out, _ = runs
     png = tmp_path / "curves.png"
     result = run("scripts/plot_curves.py", str(out / "dqn_cartpole"), str(out / "double_dqn_cartpole"),
-                 "--output", str(png))
+                 "--output", str(png), "--return-range", "0", "500")
     assert result.returncode == 0, result.stderr[-2000:]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -1,0 +1,52 @@
+"""The READMEs stay true to the repo: links resolve, the variant table's diff counts are the real ones."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+
+import pytest
+
+from tests.helpers import ROOT
+
+DOCS = ["README.md", "benchmarks/README.md"]
+
+
+def anchor(heading: str) -> str:
+    """GitHub's anchor for a heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_links_resolve(doc):
+    path = ROOT / doc
+    text = path.read_text()
+    anchors = {anchor(h) for h in re.findall(r"^#+ (.+)$", text, flags=re.M)}
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if target.startswith(("http://", "https://")):
+            continue
+        file, _, fragment = target.partition("#")
+        if file:
+            assert (path.parent / file).exists(), f"{doc}: broken link {target}"
+        elif fragment:
+            assert fragment in anchors, f"{doc}: no heading for #{fragment}"
+
+
+def test_variant_table_states_the_real_diff_sizes():
+    rows = re.findall(r"^\| `(\w+)\.py` \| (\d+) \|", (ROOT / "README.md").read_text(), flags=re.M)
+    assert len(rows) >= 4
+    for variant, stated in rows:
+        base = "dqn_cartpole" if variant.endswith("cartpole") else "dqn_atari"
+        diff = subprocess.run(["diff", f"algos/{base}.py", f"algos/{variant}.py"], cwd=ROOT, capture_output=True,
+                              text=True).stdout
+        changed = sum(line.startswith(("<", ">")) for line in diff.splitlines())
+        assert changed == int(stated), f"{variant}: the README says {stated} changed lines, diff counts {changed}"
+
+
+def test_quick_start_is_two_commands_and_ci_runs_the_second():
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"^## Quick start\n\n```\n(.*?)```", text, flags=re.M | re.S)
+    assert block, "a fenced block right under '## Quick start'"
+    commands = block.group(1).strip().splitlines()
+    assert len(commands) == 2 and commands[1] == "python -m pytest -q"
+    assert "python -m pytest -q" in (ROOT / ".ci" / "run").read_text()
