@@ -40,7 +40,7 @@ class Args:
     output_dir: str = "runs"
     """folder that holds one sub-folder per run"""
     run_name: str | None = None
-    """name of the run folder, no path separators (default: <env>__<exp>__<seed>__<time>)"""
+    """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "PongNoFrameskip-v4"
     """Atari id, *NoFrameskip-v4 or ALE/*-v5 (list them: python scripts/list_envs.py)"""
     frame_stack: int = 4

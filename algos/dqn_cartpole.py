@@ -39,7 +39,7 @@ class Args:
     output_dir: str = "runs"
     """folder that holds one sub-folder per run"""
     run_name: str | None = None
-    """name of the run folder, no path separators (default: <env>__<exp>__<seed>__<time>)"""
+    """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "CartPole-v1"
     """gymnasium id of a task with a Box observation and a Discrete action space"""
     total_timesteps: int = 500_000

@@ -83,6 +83,14 @@ def test_every_file_resumes_with_and_without_a_saved_buffer(base_runs, tmp_path,
         assert not same_weights(resumed, weights(checkpoint))
 
 
+def test_cpu_runs_repeat_exactly_without_torch_deterministic(tmp_path):
+    """What --torch-deterministic's help says: on the CPU a seed alone makes a run repeat exactly."""
+    for name in ("a", "b"):
+        run_in_process("algos/dqn_cartpole.py", *TINY["dqn_cartpole"], "--no-torch-deterministic", "--device", "cpu",
+                       "--output-dir", str(tmp_path), "--run-name", name)
+    assert same_weights(weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt"))
+
+
 def test_cartpole_half_plus_resume_equals_uninterrupted_bit_for_bit(tmp_path):
     """The same as above, end to end in subprocesses, as a user runs it."""
     whole = run("algos/dqn_cartpole.py", *CARTPOLE, "--save-buffer", "--output-dir", str(tmp_path), "--run-name", "a")
