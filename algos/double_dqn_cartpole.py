@@ -100,7 +100,7 @@ if __name__ == "__main__":
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
-    rb = ReplayBuffer(args.buffer_size, (obs_dim,), device=device, seed=args.seed)
+    rb = ReplayBuffer(args.buffer_size, (obs_dim,), gamma=args.gamma, device=device, seed=args.seed)
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
     saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
@@ -140,7 +140,7 @@ if __name__ == "__main__":
                     with torch.no_grad():  # the target is a fixed number: no gradient flows into it
                         next_q = target_network(data.next_obs)
                         next_q_online = q_network(data.next_obs)  # the online net picks a', the target net values it
-                        target = double_td_target(data.rewards, data.terminated, next_q_online, next_q, args.gamma)
+                        target = double_td_target(data.rewards, data.discounts, next_q_online, next_q)
                     q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
                     loss = dqn_loss(q_sa, target, args.loss)
                 optimizer.zero_grad()

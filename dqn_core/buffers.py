@@ -55,10 +55,13 @@ RESERVED_BYTES = 512 * 2**20  # left for the networks, the envs and torch itself
 class Batch(NamedTuple):
     obs: torch.Tensor
     actions: torch.Tensor
-    rewards: torch.Tensor
-    next_obs: torch.Tensor
-    terminated: torch.Tensor
-    truncated: torch.Tensor
+    rewards: torch.Tensor  # the n-step return R = sum_{k<m} gamma^k r_{t+k}; r_t itself when n_step = 1
+    next_obs: torch.Tensor  # the observation to bootstrap from: after step t + m - 1
+    discounts: torch.Tensor  # gamma^m, or 0 if the window ended in a termination
+    terminated: torch.Tensor  # of the window's last step
+    truncated: torch.Tensor  # of the window's last step
+    weights: torch.Tensor  # importance-sampling weights; all 1 for uniform sampling
+    indices: np.ndarray  # the slots sampled, to update their priorities
 
 
 def available_memory() -> int | None:
@@ -99,16 +102,23 @@ def check_memory(capacity: int, memory_needed: Any) -> None:
 
 
 class _Ring:
-    """What both buffers share: per-transition scalars, the cursor, sampling and (de)serialization."""
+    """What both buffers share: per-transition scalars, the cursor, n-step windows, sampling, (de)serialization."""
 
     _array_names: tuple[str, ...] = ("actions", "rewards", "terminated", "truncated")
     _scalar_names: tuple[str, ...] = ("cursor", "size")
     SCALAR_BYTES = 4 + 4 + 1 + 1  # action (int32), reward (float32), terminated, truncated
 
-    def __init__(self, capacity: int, device: str | torch.device = "cpu", seed: int | None = None):
+    def __init__(self, capacity: int, gamma: float = 0.99, n_step: int = 1, device: str | torch.device = "cpu",
+                 seed: int | None = None):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+        if not 1 <= n_step <= capacity:
+            raise ValueError(f"n_step must be in [1, capacity = {capacity}], got {n_step}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         self.capacity = int(capacity)
+        self.gamma, self.n_step = float(gamma), int(n_step)
+        self._powers = self.gamma ** np.arange(self.n_step + 1)  # gamma^0 ... gamma^n, in float64
         self.device = torch.device(device)
         self.rng = np.random.default_rng(seed)
         self.actions = np.zeros(capacity, dtype=np.int32)
@@ -116,7 +126,8 @@ class _Ring:
         self.terminated = np.zeros(capacity, dtype=np.bool_)
         self.truncated = np.zeros(capacity, dtype=np.bool_)
         self.cursor = 0  # slot the next transition is written to
-        self.size = 0  # number of sampleable transitions, the newest ones
+        self.size = 0  # number of stored transitions whose observations can be rebuilt, the newest ones
+        self.pending = 0  # the newest transitions still waiting for their n-step window (see _count_pending)
 
     def __len__(self) -> int:
         return self.size
@@ -129,6 +140,7 @@ class _Ring:
         self.truncated[slot] = truncated
         self.cursor = (slot + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        self.pending = 0 if terminated or truncated else min(self.pending + 1, self.n_step - 1)
         return slot
 
     def end_episode(self) -> None:
@@ -137,39 +149,82 @@ class _Ring:
             newest = (self.cursor - 1) % self.capacity
             if not self.terminated[newest]:
                 self.truncated[newest] = True
+        self.pending = 0
+
+    def _count_pending(self) -> int:
+        """How many of the newest transitions still wait for their n-step window: those of an episode still going
+        with fewer than n - 1 steps after them. They are not sampled yet. Kept up to date by every add."""
+        look = min(self.n_step - 1, self.size)
+        if look == 0:
+            return 0
+        newest = (self.cursor - 1 - np.arange(look)) % self.capacity  # newest first
+        ended = self.terminated[newest] | self.truncated[newest]
+        return int(np.argmax(ended)) if ended.any() else look
+
+    @property
+    def sampleable(self) -> int:
+        return self.size - self.pending
 
     def valid_indices(self) -> np.ndarray:
         """Slots that may be sampled, oldest first."""
-        return (self.cursor - self.size + np.arange(self.size)) % self.capacity
+        return (self.cursor - self.size + np.arange(self.sampleable)) % self.capacity
 
-    def sample_indices(self, batch_size: int) -> np.ndarray:
+    def check_batch_size(self, batch_size: int) -> int:
+        """ValueError unless a batch of that size can be sampled now; returns the number that can be sampled."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if self.size == 0:
+        sampleable = self.sampleable
+        if sampleable == 0:
             raise ValueError("cannot sample from an empty replay buffer; add transitions first (see --learning-starts)")
-        if batch_size > self.size:
+        if batch_size > sampleable:
             raise ValueError(
-                f"batch_size {batch_size} is larger than the {self.size} transitions stored; "
+                f"batch_size {batch_size} is larger than the {sampleable} transitions that can be sampled; "
                 "sample later or lower --batch-size"
             )
-        offsets = self.rng.integers(0, self.size, size=batch_size)
+        return sampleable
+
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        offsets = self.rng.integers(0, self.check_batch_size(batch_size), size=batch_size)
         return (self.cursor - self.size + offsets) % self.capacity
 
     def sample(self, batch_size: int) -> Batch:
         return self.get(self.sample_indices(batch_size))
 
-    def get(self, indices: np.ndarray) -> Batch:
-        obs, next_obs = self._stacks(indices)
+    def _windows(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each transition t: the slot of its window's last step t + m - 1, the return R and gamma^m.
+
+        The window takes n steps, or stops at the first step that ends the episode (terminated or
+        truncated), so it never reaches into the next episode."""
+        if self.n_step == 1:
+            return indices, self.rewards[indices].astype(np.float64), np.full(len(indices), self.gamma)
+        steps = (indices[:, None] + np.arange(self.n_step)) % self.capacity  # (B, n)
+        ended = self.terminated[steps] | self.truncated[steps]
+        counts = np.ones(steps.shape, dtype=np.bool_)  # step k counts if no earlier step of the window ended
+        counts[:, 1:] = ~np.logical_or.accumulate(ended[:, :-1], axis=1)
+        length = counts.sum(axis=1)
+        last = steps[np.arange(len(indices)), length - 1]
+        returns = (self.rewards[steps] * counts * self._powers[:-1]).sum(axis=1)
+        return last, returns, self._powers[length]
+
+    def get(self, indices: np.ndarray, weights: np.ndarray | None = None) -> Batch:
+        """The batch of the transitions in slots ``indices`` (from ``valid_indices`` or ``sample_indices``)."""
+        last, returns, discounts = self._windows(indices)
+        terminated = self.terminated[last]
+        obs, next_obs = self._stacks(indices, last)
         return Batch(
             obs=obs,
             actions=self._to_torch(self.actions[indices].astype(np.int64)),
-            rewards=self._to_torch(self.rewards[indices]),
+            rewards=self._to_torch(returns.astype(np.float32)),
             next_obs=next_obs,
-            terminated=self._to_torch(self.terminated[indices].astype(np.float32)),
-            truncated=self._to_torch(self.truncated[indices].astype(np.float32)),
+            discounts=self._to_torch((discounts * ~terminated).astype(np.float32)),
+            terminated=self._to_torch(terminated.astype(np.float32)),
+            truncated=self._to_torch(self.truncated[last].astype(np.float32)),
+            weights=self._to_torch(np.ones(len(indices), np.float32) if weights is None else weights),
+            indices=indices,
         )
 
-    def _stacks(self, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def _stacks(self, indices: np.ndarray, last: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs of the transitions in ``indices``, next_obs of those in ``last``."""
         raise NotImplementedError
 
     def _to_torch(self, array: np.ndarray) -> torch.Tensor:
@@ -190,6 +245,9 @@ class _Ring:
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        missing = [name for name in (*self._array_names, *self._scalar_names, "capacity", "rng") if name not in state]
+        if missing:
+            raise ValueError(f"buffer state lacks {', '.join(missing)}: saved by a different kind of buffer")
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {self.capacity}")
         for name in self._array_names:
@@ -205,6 +263,7 @@ class _Ring:
         for name in self._scalar_names:
             setattr(self, name, int(state[name]))
         self.rng.bit_generator.state = state["rng"]
+        self.pending = self._count_pending()
 
 
 class ReplayBuffer(_Ring):
@@ -217,11 +276,13 @@ class ReplayBuffer(_Ring):
         capacity: int,
         obs_shape: tuple[int, ...],
         obs_dtype: np.dtype | type = np.float32,
+        gamma: float = 0.99,
+        n_step: int = 1,
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ):
         check_memory(capacity, lambda c: self.memory_needed(c, obs_shape, obs_dtype))
-        super().__init__(capacity, device, seed)
+        super().__init__(capacity, gamma, n_step, device, seed)
         self.obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
         self.next_obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
 
@@ -235,8 +296,8 @@ class ReplayBuffer(_Ring):
         self.next_obs[self.cursor] = next_obs
         self._store_scalars(action, reward, terminated, truncated)
 
-    def _stacks(self, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._to_torch(self.obs[indices]), self._to_torch(self.next_obs[indices])
+    def _stacks(self, indices: np.ndarray, last: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._to_torch(self.obs[indices]), self._to_torch(self.next_obs[last])
 
 
 class FrameReplayBuffer(_Ring):
@@ -257,13 +318,15 @@ class FrameReplayBuffer(_Ring):
         capacity: int,
         frame_shape: tuple[int, int] = (84, 84),
         stack: int = 4,
+        gamma: float = 0.99,
+        n_step: int = 1,
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ):
         if not 1 <= stack <= 256:
             raise ValueError(f"frame stack must be in [1, 256], got {stack}")
         check_memory(capacity, lambda c: self.memory_needed(c, frame_shape, stack))
-        super().__init__(capacity, device, seed)
+        super().__init__(capacity, gamma, n_step, device, seed)
         self.stack = stack
         self.frame_shape = tuple(frame_shape)
         self.n_frames = self.frames_for(capacity, stack)
@@ -329,13 +392,14 @@ class FrameReplayBuffer(_Ring):
             if self.newest_frame[oldest] - self.frames_back[oldest] >= oldest_kept_frame:
                 break
             self.size -= 1
+        self.pending = min(self.pending, self.size)
 
     def end_episode(self) -> None:
         super().end_episode()
         self.in_episode = 0
 
-    def _stacks(self, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both stacks of each transition with one gather of stack + 1 frames.
+    def _spans(self, indices: np.ndarray) -> np.ndarray:
+        """Numbers of the stack + 1 frames each transition's obs and next_obs span, oldest first: (B, stack + 1).
 
         Worked example, stack 4: an episode's first frame is number 101; a transition has
         ``newest_frame`` 102 and ``frames_back`` 1. Its next_obs's newest frame is 103, and the five
@@ -345,6 +409,13 @@ class FrameReplayBuffer(_Ring):
         next_obs = [101, 101, 102, 103], exactly what FrameStack showed the agent.
         """
         reach = self.frames_back[indices].astype(np.int64)[:, None] + 1
-        numbers = self.newest_frame[indices][:, None] + 1 - np.minimum(self._steps_back[None, :], reach)
-        frames = self._to_torch(self.frames[numbers % self.n_frames])  # (B, stack + 1, H, W)
-        return frames[:, :-1], frames[:, 1:]
+        return self.newest_frame[indices][:, None] + 1 - np.minimum(self._steps_back[None, :], reach)
+
+    def _stacks(self, indices: np.ndarray, last: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both stacks with one gather: stack + 1 frames for 1-step windows, 2 * stack frames otherwise."""
+        if self.n_step == 1:
+            frames = self._to_torch(self.frames[self._spans(indices) % self.n_frames])  # (B, stack + 1, H, W)
+            return frames[:, :-1], frames[:, 1:]
+        numbers = np.concatenate((self._spans(indices)[:, :-1], self._spans(last)[:, 1:]), axis=1)
+        frames = self._to_torch(self.frames[numbers % self.n_frames])  # (B, 2 * stack, H, W)
+        return frames[:, : self.stack], frames[:, self.stack :]

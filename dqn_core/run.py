@@ -109,6 +109,10 @@ RANGES: dict[str, Range] = {
     "eval_max_steps": Range(1),
     "checkpoint_freq": Range(0),
     "frame_stack": Range(1, 64),
+    "n_step": Range(1, 100),
+    "per_alpha": UNIT,
+    "per_beta0": UNIT,
+    "per_eps": Range(0, above=True),
     # scripts/render.py
     "max_steps": Range(1),
     "games": Range(1),
@@ -142,6 +146,8 @@ def check_args(args: Any) -> None:
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
+    if "n_step" in a and "buffer_size" in a:
+        need(a["n_step"] <= a["buffer_size"], f"--n-step {a['n_step']} is larger than --buffer-size {a['buffer_size']}")
     if "learning_starts" in a and "batch_size" in a:
         need(a["learning_starts"] >= a["batch_size"], f"--learning-starts {a['learning_starts']} is smaller than "
              f"--batch-size {a['batch_size']}: the first update needs a full batch in the buffer")

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Tiny settings: every phase of the loop (random play, training, target sync, eval, checkpoint)
@@ -18,8 +20,8 @@ CLASSIC_TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffe
 ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-size", "200", "--batch-size", "8",
               "--target-network-frequency", "50", "--eval-freq", "120", "--eval-episodes", "1",
               "--eval-max-steps", "30", "--checkpoint-freq", "120"]
-CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole"]
-ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari"]
+CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep_dqn_cartpole", "per_dqn_cartpole"]
+ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari"]
 TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI}}
 
 
@@ -37,3 +39,5 @@ def run_in_process(script: str, *args: str) -> None:
         runpy.run_path(str(ROOT / script), run_name="__main__")
     finally:
         sys.argv, sys.excepthook = saved_argv, saved_hook  # parse_args installs its one-line hook
+        torch.set_flush_denormal(False)  # the training files flush denormals; the rest of the suite must not
+

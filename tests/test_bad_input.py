@@ -365,7 +365,7 @@ def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypat
     assert calls == []
     with pytest.raises(UsageError, match="stop here"):
         main(f"algos/{algo}.py")
-    assert calls == [("flush", True), ("parse", "Args")]
+    assert calls[:2] == [("flush", True), ("parse", "Args")]  # (then the test helper resets the flush)
 
 
 @pytest.mark.parametrize("path", SCRIPTS_WITH_ARGS)

@@ -1,4 +1,4 @@
-"""FrameReplayBuffer against a naive buffer that stores whole (obs, next_obs) stacks."""
+"""The replay buffers against naive references: whole (obs, next_obs) stacks stored, n-step returns replayed."""
 
 from __future__ import annotations
 
@@ -60,6 +60,11 @@ def stream(rng: np.random.Generator, n: int, stack: int, mean_episode: float):
             frames = deque([fresh_frame()] * stack, maxlen=stack)
 
 
+def assert_same_batch(a, b) -> None:
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+
+
 def assert_same(buffer: FrameReplayBuffer, naive: NaiveStacks, idx: np.ndarray) -> None:
     batch = buffer.get(idx)
     assert np.array_equal(batch.obs.numpy(), naive.obs[idx])
@@ -68,6 +73,9 @@ def assert_same(buffer: FrameReplayBuffer, naive: NaiveStacks, idx: np.ndarray) 
     assert np.array_equal(batch.rewards.numpy(), naive.scalars[idx, 1].astype(np.float32))
     assert np.array_equal(batch.terminated.numpy(), naive.scalars[idx, 2].astype(np.float32))
     assert np.array_equal(batch.truncated.numpy(), naive.scalars[idx, 3].astype(np.float32))
+    # 1-step discounts: gamma, or 0 at a termination
+    assert np.array_equal(batch.discounts.numpy(), np.float32(buffer.gamma) * (1 - naive.scalars[idx, 2]))
+    assert np.array_equal(batch.indices, idx) and np.array_equal(batch.weights.numpy(), np.ones(len(idx)))
 
 
 @settings(max_examples=120, deadline=None)
@@ -140,8 +148,7 @@ def test_state_dict_round_trip_through_a_weights_only_checkpoint(tmp_path):
     save_checkpoint(tmp_path / "buffer.pt", {"buffer": buffer.state_dict()})
     copy = FrameReplayBuffer(50, frame_shape=FRAME, stack=4)
     copy.load_state_dict(load_checkpoint(tmp_path / "buffer.pt")["buffer"])
-    for x, y in zip(buffer.sample(32), copy.sample(32), strict=True):  # same rng state -> same batch
-        assert torch.equal(x, y)
+    assert_same_batch(buffer.sample(32), copy.sample(32))  # same rng state -> same batch
     with pytest.raises(ValueError, match="capacity"):
         FrameReplayBuffer(40, frame_shape=FRAME).load_state_dict(buffer.state_dict())
 
@@ -175,7 +182,7 @@ def test_vector_buffer_round_trip_and_wrap():
     assert batch.terminated.tolist() == [0, 1, 0, 0] and batch.truncated.tolist() == [0, 0, 0, 1]
     copy = ReplayBuffer(4, obs_shape=(2,))
     copy.load_state_dict(buffer.state_dict())
-    assert all(torch.equal(x, y) for x, y in zip(buffer.sample(4), copy.sample(4), strict=True))
+    assert_same_batch(buffer.sample(4), copy.sample(4))
 
 
 def test_end_episode_marks_the_cut_and_lets_a_new_episode_start():
@@ -225,3 +232,115 @@ def test_memory_needed_is_what_the_arrays_hold():
             FrameReplayBuffer(capacity, FRAME, stack).nbytes
     assert ReplayBuffer.memory_needed(50, (3, 2), np.float64) == ReplayBuffer(50, (3, 2), np.float64).nbytes
     assert dqn_core.buffers.available_memory() > 0  # Linux: MemAvailable
+
+
+# -- n-step returns -------------------------------------------------------------------------------------------------
+
+def vector_stream(rng: np.random.Generator, n: int, mean_episode: float):
+    """Transitions of a fake vector env: obs continue from next_obs inside an episode."""
+    obs = rng.normal(size=3).astype(np.float32)
+    for _ in range(n):
+        next_obs = rng.normal(size=3).astype(np.float32)
+        end = rng.random() < 1.0 / mean_episode
+        terminated = bool(end and rng.random() < 0.5)
+        truncated = bool(end and not terminated)
+        yield obs, next_obs, int(rng.integers(0, 4)), float(rng.normal()), terminated, truncated
+        obs = rng.normal(size=3).astype(np.float32) if end else next_obs
+
+
+def naive_window(history: list, start: int, n: int, gamma: float):
+    """Replays the stream from transition ``start``: (R, discount, bootstrap transition) or None if incomplete."""
+    ret = 0.0
+    for k in range(n):
+        if start + k >= len(history):
+            return None  # the episode goes on past what has been added
+        _, _, _, reward, terminated, truncated = history[start + k]
+        ret += gamma**k * reward
+        if terminated or truncated or k == n - 1:
+            return ret, (0.0 if terminated else gamma ** (k + 1)), history[start + k]
+    raise AssertionError
+
+
+def check_against_replay(buffer, history: list, stored_from: int, gamma: float, n: int) -> None:
+    """Every stored transition whose window is complete, and only those, is sampleable with the replayed values."""
+    expected = [s for s in range(stored_from, len(history)) if naive_window(history, s, n, gamma) is not None]
+    assert buffer.pending == buffer._count_pending()  # kept by each add == counted from the flags
+    valid = buffer.valid_indices()
+    assert len(valid) == len(expected) and buffer.sampleable == len(expected)
+    if not expected:
+        return
+    batch = buffer.get(valid)
+    windows = [naive_window(history, s, n, gamma) for s in expected]
+    np.testing.assert_allclose(batch.rewards.numpy(), [w[0] for w in windows], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(batch.discounts.numpy(), [w[1] for w in windows], rtol=1e-6)
+    assert np.array_equal(batch.obs.numpy(), np.stack([history[s][0] for s in expected]))
+    assert np.array_equal(batch.actions.numpy(), [history[s][2] for s in expected])
+    assert np.array_equal(batch.next_obs.numpy(), np.stack([w[2][1] for w in windows]))
+    assert np.array_equal(batch.terminated.numpy(), [float(w[2][4]) for w in windows])
+    assert np.array_equal(batch.truncated.numpy(), [float(w[2][5]) for w in windows])
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    capacity=st.integers(5, 40),
+    stack=st.integers(1, 4),
+    n=st.integers(1, 5),
+    gamma=st.sampled_from([0.0, 0.5, 0.99, 1.0]),
+    mean_episode=st.sampled_from([1.0, 2.0, 4.0, 12.0, 1000.0]),
+    laps=st.floats(0.2, 3.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_frame_buffer_n_step_windows_match_a_replay_of_the_stream(capacity, stack, n, gamma, mean_episode, laps, seed):
+    rng = np.random.default_rng(seed)
+    buffer = FrameReplayBuffer(capacity, frame_shape=FRAME, stack=stack, gamma=gamma, n_step=min(n, capacity))
+    history: list = []
+    for step, (transition, _) in enumerate(stream(rng, max(1, int(laps * capacity)), stack, mean_episode), start=1):
+        buffer.add(*transition)
+        history.append(transition)
+        if step % 5 == 0 or step == int(laps * capacity):
+            check_against_replay(buffer, history, len(history) - len(buffer), gamma, buffer.n_step)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    capacity=st.integers(5, 40),
+    n=st.integers(1, 5),
+    gamma=st.sampled_from([0.5, 0.99]),
+    mean_episode=st.sampled_from([1.0, 3.0, 1000.0]),
+    laps=st.floats(0.2, 3.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_vector_buffer_n_step_windows_match_a_replay_of_the_stream(capacity, n, gamma, mean_episode, laps, seed):
+    rng = np.random.default_rng(seed)
+    buffer = ReplayBuffer(capacity, (3,), gamma=gamma, n_step=n)
+    history: list = []
+    for step, transition in enumerate(vector_stream(rng, max(1, int(laps * capacity)), mean_episode), start=1):
+        buffer.add(*transition)
+        history.append(transition)
+        if step % 3 == 0:
+            check_against_replay(buffer, history, len(history) - len(buffer), gamma, n)
+
+
+def test_n_step_by_hand():
+    """A 3-step window: stops at a truncation (bootstrapping), at a termination (not), never crosses episodes."""
+    buffer = ReplayBuffer(10, (1,), gamma=0.5, n_step=3)
+    steps = [(1.0, False, False), (2.0, False, False), (4.0, False, True),  # episode 1 ends by a time limit
+             (8.0, False, False), (16.0, True, False),                       # episode 2 terminates
+             (32.0, False, False), (64.0, False, False)]                     # episode 3 is still going
+    for i, (reward, terminated, truncated) in enumerate(steps):
+        buffer.add([i], [i + 0.5], 0, reward, terminated, truncated)
+    # the newest two of the unfinished episode wait for their window: not sampled yet
+    assert buffer.pending == 2 and buffer.valid_indices().tolist() == [0, 1, 2, 3, 4]
+    batch = buffer.get(buffer.valid_indices())
+    assert batch.rewards.tolist() == [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16, 16]
+    assert batch.discounts.tolist() == [0.125, 0.25, 0.5, 0.0, 0.0]
+    assert batch.next_obs[:, 0].tolist() == [2.5, 2.5, 2.5, 4.5, 4.5]  # the true last obs of each window
+    assert batch.truncated.tolist() == [1, 1, 1, 0, 0] and batch.terminated.tolist() == [0, 0, 0, 1, 1]
+    buffer.add([7], [7.5], 0, 128.0, False, False)  # transition 5's window is complete now
+    assert buffer.pending == 2 and buffer.get(np.array([5])).rewards.item() == 32 + 0.5 * 64 + 0.25 * 128
+    buffer.end_episode()  # e.g. a resume that starts a new episode: the last two become sampleable, cut there
+    assert buffer.pending == 0 and buffer.get(np.array([6])).rewards.item() == 64 + 0.5 * 128
+    with pytest.raises(ValueError, match="n_step must be in"):
+        ReplayBuffer(2, (1,), n_step=3)
+    with pytest.raises(ValueError, match="gamma"):
+        ReplayBuffer(2, (1,), gamma=1.5)

@@ -91,6 +91,14 @@ def test_cpu_runs_repeat_exactly_without_torch_deterministic(tmp_path):
     assert same_weights(weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt"))
 
 
+def test_n_step_1_is_plain_dqn_bit_for_bit(tmp_path):
+    for algo, extra in (("dqn_cartpole", []), ("nstep_dqn_cartpole", ["--n-step", "1"])):
+        run_in_process(f"algos/{algo}.py", *TINY[algo], *extra, "--device", "cpu", "--output-dir", str(tmp_path),
+                       "--run-name", algo)
+    assert same_weights(weights(tmp_path / "dqn_cartpole" / "final_model.pt"),
+                        weights(tmp_path / "nstep_dqn_cartpole" / "final_model.pt"))
+
+
 def test_cartpole_half_plus_resume_equals_uninterrupted_bit_for_bit(tmp_path):
     """The same as above, end to end in subprocesses, as a user runs it."""
     whole = run("algos/dqn_cartpole.py", *CARTPOLE, "--save-buffer", "--output-dir", str(tmp_path), "--run-name", "a")

@@ -10,23 +10,28 @@ from dqn_core.schedules import linear_schedule
 from dqn_core.td import double_td_target, dqn_loss, td_target
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
-# Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps).
+# Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps):
+# the discounts a 1-step batch carries with gamma = 0.5.
 TERMINATED = torch.tensor([0.0, 1.0, 0.0])
+DISCOUNTS = 0.5 * (1.0 - TERMINATED)
 NEXT_Q_TARGET = torch.tensor([[2.0, 5.0], [3.0, 1.0], [4.0, -2.0]])
 NEXT_Q_ONLINE = torch.tensor([[9.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
 
 
 def test_td_target_by_hand():
-    y = td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=0.5)
+    y = td_target(REWARD, DISCOUNTS, NEXT_Q_TARGET)
     # 1 + 0.5 * 5 = 3.5 ; 0 (terminated) ; -1 + 0.5 * 4 = 1.0 (truncated still bootstraps)
     assert y.tolist() == [3.5, 0.0, 1.0]
+    # a 3-step return R = 1 + 0.9 * 0 + 0.81 * 2 = 2.62 bootstraps with gamma^3 = 0.729
+    y = td_target(torch.tensor([2.62]), torch.tensor([0.729]), torch.tensor([[1.0, 3.0]]))
+    assert y.item() == pytest.approx(2.62 + 0.729 * 3.0)
 
 
 def test_double_target_differs_from_dqn_target():
-    y = double_td_target(REWARD, TERMINATED, NEXT_Q_ONLINE, NEXT_Q_TARGET, gamma=0.5)
+    y = double_td_target(REWARD, DISCOUNTS, NEXT_Q_ONLINE, NEXT_Q_TARGET)
     # online argmax of row 0 is action 0, valued 2.0 by the target net: 1 + 0.5 * 2 = 2.0
     assert y.tolist() == [2.0, 0.0, 1.0]
-    assert y[0] != td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=0.5)[0]
+    assert y[0] != td_target(REWARD, DISCOUNTS, NEXT_Q_TARGET)[0]
 
 
 def test_losses_by_hand_and_no_gradient_into_target():
@@ -41,14 +46,16 @@ def test_losses_by_hand_and_no_gradient_into_target():
     assert target.grad is None and q_sa.grad is not None
     with pytest.raises(ValueError, match="mse"):
         dqn_loss(q_sa, target, "l1")
-    with pytest.raises(ValueError, match="gamma"):
-        td_target(REWARD, TERMINATED, NEXT_Q_TARGET, gamma=1.5)
+    # importance-sampling weights scale each transition's loss before the mean
+    weights = torch.tensor([0.5, 1.0, 0.25])
+    assert dqn_loss(q_sa, target, "mse", weights).item() == pytest.approx((0.5 * 4.0 + 0.25 + 0.0) / 3)
+    assert dqn_loss(q_sa, target, "huber", torch.ones(3)).item() == pytest.approx(huber.item())
 
 
 def test_targets_carry_no_graph():
     next_q = torch.randn(4, 3, requires_grad=True)
-    assert not td_target(torch.zeros(4), torch.zeros(4), next_q, 0.9).requires_grad
-    assert not double_td_target(torch.zeros(4), torch.zeros(4), next_q, next_q, 0.9).requires_grad
+    assert not td_target(torch.zeros(4), torch.full((4,), 0.9), next_q).requires_grad
+    assert not double_td_target(torch.zeros(4), torch.full((4,), 0.9), next_q, next_q).requires_grad
 
 
 def test_mlp_shapes():
