@@ -5,10 +5,21 @@ Both buffers take the same call from the training loop::
     buffer.add(obs, next_obs, action, reward, terminated, truncated)
     batch = buffer.sample(batch_size)   # Batch of torch tensors on buffer.device
 
-``Batch`` holds ``obs``, ``actions`` (int64), ``rewards`` (float32), ``next_obs``, ``terminated``
-and ``truncated`` (float32, 0 or 1). ``next_obs`` is always the observation the env returned for
-that step: for a time-limit truncation it is the true last observation, not the first one after
-the reset. Only ``terminated`` should mask the bootstrap.
+``Batch`` holds ``obs``, ``actions`` (int64), ``rewards``, ``next_obs``, ``discounts``,
+``terminated`` and ``truncated`` (float32, 0 or 1), ``weights`` (all 1 here; see
+``dqn_core.prioritized``) and ``indices`` (the slots, numpy). For a time-limit truncation
+``next_obs`` is the true last observation, not the first one after the reset. The TD target is
+``rewards + discounts * max_a Q(next_obs, a)`` (``dqn_core.td``), whatever ``n_step`` is.
+
+n-step returns (``n_step``, default 1), built at sample time from what is stored, nothing stored
+twice. For a sampled transition t the window has m = n steps, or fewer when the episode ends
+first: ``rewards`` is R = sum_{k<m} gamma^k r_{t+k}, ``next_obs`` is the observation after step
+t + m - 1, and ``discounts`` is gamma^m, or 0 when the window ends in a termination. A truncation
+ends the window too, and keeps its discount (bootstrap from the true last observation). A window
+never reaches into the next episode. The newest transitions of an episode still going whose window
+is not complete yet (at most n - 1, counted in ``pending``) are not sampled until it is, or until
+the episode ends. With ``n_step=1`` the batch is the plain one-step batch, bit for bit
+(``discounts`` = gamma * (1 - terminated)).
 
 - ``ReplayBuffer(capacity, obs_shape)`` stores obs and next_obs arrays as given (vector tasks).
 - ``FrameReplayBuffer(capacity, frame_shape=(84, 84), stack=4)`` is for frame-stacked uint8

@@ -52,6 +52,7 @@ class _Prioritized:
         self.tree = SumTree(self.capacity)
         self.max_priority = 1.0
         self.added = 0  # transitions ever added: the one numbered s lives in slot s % capacity
+        self._sampled_at = -1  # `added` when the last batch was drawn
 
     def _sampleable_range(self) -> tuple[int, int]:
         """Numbers [first, end) of the transitions that can be sampled now (oldest first)."""
@@ -86,9 +87,8 @@ class _Prioritized:
         if not 0.0 <= beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {beta}")
         self.check_batch_size(batch_size)  # type: ignore[attr-defined]
-        total = self.tree.total
-        bounds = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
-        indices = self.tree.find(np.minimum(bounds, np.nextafter(total, 0.0)))
+        indices = self.tree.stratified(batch_size, self.rng)
+        self._sampled_at = self.added
         # (N * P(i))^-beta / (N * P_min)^-beta, with P(i) = p_i / total: N and the total cancel out.
         weights = (self.tree.leaves[indices] / self.tree.min) ** -beta
         return self.get(indices, weights.astype(np.float32))  # type: ignore[attr-defined]
@@ -97,9 +97,9 @@ class _Prioritized:
         if hasattr(td_errors, "detach"):  # a torch tensor, on any device
             td_errors = td_errors.detach().float().cpu().numpy()
         priorities = (np.abs(td_errors).astype(np.float64) + self.eps) ** self.alpha
-        first, end = self._sampleable_range()
-        keep = (indices - first) % self.capacity < end - first  # the slot's transition can be sampled now
-        if not keep.all():
+        if self._sampled_at != self.added:  # transitions came in since the batch was drawn: skip the slots they took
+            first, end = self._sampleable_range()
+            keep = (indices - first) % self.capacity < end - first  # the slot's transition can be sampled now
             indices, priorities = indices[keep], priorities[keep]
         if len(indices):
             self.tree.set(indices, priorities)

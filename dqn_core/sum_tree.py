@@ -1,7 +1,7 @@
 """A sum tree (with a min tree beside it) over non-negative leaf values, for prioritized replay.
 
 ``SumTree(capacity, fanout=32, top=4096)`` holds ``capacity`` leaves, all 0 at first. Each inner
-node holds the sum (and, in ``mins``, the minimum over its positive leaves) of ``fanout`` children;
+node holds the sum (and, in ``mins``, the minimum over the positive leaves) of ``fanout`` children;
 levels are added until one has at most ``top`` nodes, and that level is the top. Over 1M leaves
 the tree has 31,250 nodes above the leaves and 977 at the top. Every operation works on a whole
 batch with numpy, one vectorized step per level, no Python loop per item:
@@ -12,7 +12,8 @@ batch with numpy, one vectorized step per level, no Python loop per item:
   ``prefix(i) <= v < prefix(i) + leaf(i)``, where ``prefix(i)`` sums the leaves before ``i``. A leaf
   of value 0 is never found, so a cleared transition is never sampled. Every search starts at the
   top, so that level is searched once for the whole batch (a cumulative sum and ``searchsorted``);
-  each level below takes one gather of ``fanout`` children per value.
+  each level below takes one gather of ``fanout`` children per value. ``stratified(batch_size,
+  rng)`` finds one leaf in each of ``batch_size`` equal segments of ``[0, total)``.
 - ``total``: the sum of all leaves; ``min``: the smallest positive leaf (``inf`` if none);
   ``leaves``: the leaf values (read-only use).
 
@@ -42,7 +43,8 @@ class SumTree:
         sizes.append(sizes[-1] // fanout)
         sizes.reverse()
         self.sums = [np.zeros(size) for size in sizes]
-        self.mins = [np.full(size, np.inf) for size in sizes]
+        # Minimums over the positive leaves, for every level above the leaves (a leaf's own is itself).
+        self.mins = [np.full(size, np.inf) for size in sizes[:-1]]
         self._ones = np.ones(fanout)  # row sums as a matrix product: faster than .sum(axis=1) on small rows here
         # children @ _before: column j sums the children before child j (column fanout: all of them)
         self._before = np.triu(np.ones((fanout, fanout + 1)), k=1)
@@ -71,10 +73,12 @@ class SumTree:
         if not (values.min(initial=0.0) >= 0 and values.max(initial=0.0) < np.inf):
             raise ValueError("SumTree values must be finite and >= 0")
         self.sums[-1][indices] = values
-        self.mins[-1][indices] = np.where(values > 0, values, np.inf)
-        nodes = indices
-        for depth in range(len(self.sums) - 1, 0, -1):
-            nodes = nodes // self.fanout  # a parent met twice is simply written twice, with the same value
+        nodes = indices // self.fanout  # a parent met twice is simply written twice, with the same value
+        children = self.sums[-1].reshape(-1, self.fanout)[nodes]
+        self.sums[-2][nodes] = children @ self._ones
+        self.mins[-1][nodes] = np.where(children > 0, children, np.inf).min(axis=1)
+        for depth in range(len(self.sums) - 2, 0, -1):
+            nodes = nodes // self.fanout
             self.sums[depth - 1][nodes] = self.sums[depth].reshape(-1, self.fanout)[nodes] @ self._ones
             self.mins[depth - 1][nodes] = self.mins[depth].reshape(-1, self.fanout)[nodes].min(axis=1)
 
@@ -83,19 +87,28 @@ class SumTree:
         if not (0.0 <= value < np.inf):
             raise ValueError("SumTree values must be finite and >= 0")
         self.sums[-1][index] = value
-        self.mins[-1][index] = value if value > 0 else np.inf
-        node, fanout = int(index), self.fanout
-        for depth in range(len(self.sums) - 1, 0, -1):
+        node, fanout = int(index) // self.fanout, self.fanout
+        children = self.sums[-1][node * fanout : node * fanout + fanout].tolist()
+        self.sums[-2][node] = sum(children)
+        self.mins[-1][node] = min((c for c in children if c > 0), default=np.inf)
+        for depth in range(len(self.sums) - 2, 0, -1):
             node //= fanout
             start = node * fanout
             self.sums[depth - 1][node] = sum(self.sums[depth][start : start + fanout].tolist())
             self.mins[depth - 1][node] = min(self.mins[depth][start : start + fanout].tolist())
 
     def find(self, values: np.ndarray) -> np.ndarray:
-        values = np.array(values, dtype=np.float64)
+        return self._descend(np.array(values, dtype=np.float64), np.cumsum(self.sums[0]))
+
+    def stratified(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """``batch_size`` leaves, one drawn uniformly in each of as many equal segments of the total."""
+        cumulative = np.cumsum(self.sums[0])
+        values = (np.arange(batch_size) + rng.random(batch_size)) * (cumulative[-1] / batch_size)
+        return self._descend(values, cumulative)
+
+    def _descend(self, values: np.ndarray, cumulative: np.ndarray) -> np.ndarray:
         rows = np.arange(len(values))
         top = self.sums[0]
-        cumulative = np.cumsum(top)
         # Rounding can leave v at or above a node's sum: keep it inside, so a zero child is never picked.
         np.minimum(values, np.nextafter(cumulative[-1], 0.0), out=values)
         nodes = np.searchsorted(cumulative, values, side="right")
