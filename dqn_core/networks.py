@@ -1,50 +1,151 @@
-"""Q-networks: one output per discrete action.
+"""Q-networks: one output per discrete action, optionally distributional and noisy.
 
-- ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False)``: an MLP for low-dimensional
-  observations (CleanRL's CartPole sizes by default). Input: float tensor ``(B, obs_dim)``.
-- ``NatureCNN(n_actions, in_channels=4, dueling=False, device="cpu")``: the Nature-DQN torso
+- ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False, ...)``: an MLP for
+  low-dimensional observations (CleanRL's CartPole sizes by default). Input: float tensor
+  ``(B, obs_dim)``.
+- ``NatureCNN(n_actions, in_channels=4, dueling=False, ..., device="cpu")``: the Nature-DQN torso
   (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack
   ``(B, C, 84, 84)`` as stored by the env and the replay buffer; ``forward`` casts to float and
   scales by 1/255 itself. It is built on ``device``; on the CPU its conv weights are stored
   channels-last, the layout oneDNN computes convolutions in (measured faster there; other devices
   keep torch's default layout).
-- ``DuelingHead(in_features, n_actions)``: ``Q = V + A - mean(A)`` (Wang et al. 2016). Subtracting
-  the mean advantage makes V identifiable: ``V(s) == Q(s, .).mean()``.
+- ``DuelingHead(in_features, n_actions, hidden=None, atoms=1)``: ``Q = V + A - mean(A)`` (Wang et
+  al. 2016), per atom when distributional. Subtracting the mean advantage makes V identifiable:
+  ``V(s) == Q(s, .).mean()``.
+- ``NoisyLinear(in_features, out_features, sigma0=0.5)``: a linear layer with factorized Gaussian
+  noise (Fortunato et al. 2018): ``w = mu_w + sigma_w * f(eps_out) f(eps_in)^T``,
+  ``b = mu_b + sigma_b * f(eps_out)``, ``f(x) = sign(x) sqrt(|x|)``, with ``mu`` drawn from
+  ``U(-1/sqrt(in), 1/sqrt(in))`` and ``sigma`` set to ``sigma0 / sqrt(in)``. The noise changes only
+  when ``reset_noise()`` is called; in eval mode (``.eval()``) the layer is noise-free, ``w = mu_w``.
+  The noise is a buffer, so checkpoints hold it and resume stays exact.
 
-Both networks carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp",
-...}`` or ``{"kind": "nature_cnn", ...}``), so checkpoints say which architecture they hold;
-``build_q_network(config, device)`` makes a fresh network from such a config.
+Both networks take the same options:
+
+- ``atoms > 1`` makes them distributional (C51, Bellemare et al. 2017): the head gives ``atoms``
+  logits per action over the support ``linspace(v_min, v_max, atoms)`` (the buffer ``support``);
+  ``log_probs(obs)`` returns their log-softmax ``(B, n_actions, atoms)``, and ``forward`` returns
+  the expected values ``sum_z z p(z)``, so acting and evaluation do not change.
+- ``noisy=True`` puts ``NoisyLinear`` layers (with ``sigma0``) in the head, the fully connected part
+  after the torso; ``reset_noise()`` resamples them all.
+
+Both carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp", ...}`` or
+``{"kind": "nature_cnn", ...}``; the distributional and noisy options appear only when used), so
+checkpoints say which architecture they hold; ``build_q_network(config, device)`` makes a fresh
+network from such a config.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
-class DuelingHead(nn.Module):
-    """Splits features into a state value V(s) and advantages A(s, a); Q = V + A - mean_a A."""
+class NoisyLinear(nn.Module):
+    """A linear layer whose weights and biases carry factorized Gaussian noise (see the module docstring)."""
 
-    def __init__(self, in_features: int, n_actions: int, hidden: int | None = None):
+    def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5):
         super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight_mu = nn.Parameter(torch.empty(out_features, in_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(torch.full((out_features, in_features), sigma0 * bound))
+        self.bias_mu = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.bias_sigma = nn.Parameter(torch.full((out_features,), sigma0 * bound))
+        self.register_buffer("eps_in", torch.zeros(in_features))
+        self.register_buffer("eps_out", torch.zeros(out_features))
+        self.reset_noise()
+
+    @staticmethod
+    def _scaled(n: int, device: torch.device) -> torch.Tensor:
+        x = torch.randn(n, device=device)
+        return x.sign() * x.abs().sqrt()
+
+    def reset_noise(self) -> None:
+        self.eps_in.copy_(self._scaled(self.in_features, self.eps_in.device))
+        self.eps_out.copy_(self._scaled(self.out_features, self.eps_out.device))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
+        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+
+
+Linear = Callable[[int, int], nn.Module]
+
+
+def _linear(noisy: bool, sigma0: float) -> Linear:
+    return (lambda i, o: NoisyLinear(i, o, sigma0)) if noisy else nn.Linear
+
+
+class DuelingHead(nn.Module):
+    """Splits features into a state value V(s) and advantages A(s, a); Q = V + A - mean_a A (per atom)."""
+
+    def __init__(self, in_features: int, n_actions: int, hidden: int | None = None, atoms: int = 1,
+                 linear: Linear = nn.Linear):
+        super().__init__()
+        self.n_actions, self.atoms = n_actions, atoms
 
         def stream(out: int) -> nn.Module:
             if hidden is None:
-                return nn.Linear(in_features, out)
-            return nn.Sequential(nn.Linear(in_features, hidden), nn.ReLU(), nn.Linear(hidden, out))
+                return linear(in_features, out)
+            return nn.Sequential(linear(in_features, hidden), nn.ReLU(), linear(hidden, out))
 
-        self.value = stream(1)
-        self.advantage = stream(n_actions)
+        self.value = stream(atoms)
+        self.advantage = stream(n_actions * atoms)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        value = self.value(features)
-        advantage = self.advantage(features)
-        return value + advantage - advantage.mean(dim=1, keepdim=True)
+        value = self.value(features).view(-1, 1, self.atoms)
+        advantage = self.advantage(features).view(-1, self.n_actions, self.atoms)
+        out = value + advantage - advantage.mean(dim=1, keepdim=True)
+        return out.squeeze(-1) if self.atoms == 1 else out
 
 
-class QNetwork(nn.Module):
+class _QValues(nn.Module):
+    """What both networks share: the head's output as Q-values, or as a distribution over a support."""
+
+    head: nn.Module
+    n_actions: int
+    atoms: int
+
+    def _options(self, n_actions: int, atoms: int, v_min: float, v_max: float, noisy: bool, sigma0: float,
+                 config: dict[str, Any]) -> Linear:
+        if atoms < 1 or (atoms > 1 and not v_min < v_max):
+            raise ValueError(f"a distributional network needs atoms >= 1 and v_min < v_max, got {atoms}, "
+                             f"{v_min}, {v_max}")
+        self.n_actions, self.atoms = n_actions, atoms
+        if atoms > 1:
+            config.update(atoms=atoms, v_min=v_min, v_max=v_max)
+            self.register_buffer("support", torch.linspace(v_min, v_max, atoms))
+        if noisy:
+            config.update(noisy=True, sigma0=sigma0)
+        return _linear(noisy, sigma0)
+
+    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
+        """Log-probabilities over the support, ``(B, n_actions, atoms)`` (distributional networks only)."""
+        logits = self._logits(obs).view(-1, self.n_actions, self.atoms)
+        return F.log_softmax(logits.float(), dim=-1)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.atoms == 1:
+            return self._logits(obs)
+        return (self.log_probs(obs).exp() * self.support).sum(dim=-1)
+
+    def reset_noise(self) -> None:
+        for module in self.modules():
+            if isinstance(module, NoisyLinear):
+                module.reset_noise()
+
+
+class QNetwork(_QValues):
     """MLP Q-network for vector observations."""
 
     def __init__(
@@ -53,29 +154,38 @@ class QNetwork(nn.Module):
         n_actions: int,
         hidden: Sequence[int] = (120, 84),
         dueling: bool = False,
+        atoms: int = 1,
+        v_min: float = -10.0,
+        v_max: float = 10.0,
+        noisy: bool = False,
+        sigma0: float = 0.5,
     ):
         super().__init__()
         self.config = {"kind": "mlp", "obs_dim": obs_dim, "n_actions": n_actions, "hidden": list(hidden),
                        "dueling": dueling}
+        linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
         self.torso = nn.Sequential(*layers)
-        self.head = DuelingHead(width, n_actions) if dueling else nn.Linear(width, n_actions)
+        self.head = DuelingHead(width, n_actions, atoms=atoms, linear=linear) if dueling \
+            else linear(width, n_actions * atoms)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.torso(obs.float()))
 
 
-class NatureCNN(nn.Module):
+class NatureCNN(_QValues):
     """Nature-DQN convolutional Q-network for stacks of 84x84 uint8 frames."""
 
-    def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False,
+    def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False, atoms: int = 1,
+                 v_min: float = -10.0, v_max: float = 10.0, noisy: bool = False, sigma0: float = 0.5,
                  device: str | torch.device = "cpu"):
         super().__init__()
         self.config = {"kind": "nature_cnn", "n_actions": n_actions, "in_channels": in_channels, "dueling": dueling}
+        linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         self.torso = nn.Sequential(
             nn.Conv2d(in_channels, 32, kernel_size=8, stride=4),
             nn.ReLU(),
@@ -87,16 +197,16 @@ class NatureCNN(nn.Module):
         )
         # 84 -> 20 -> 9 -> 7 spatially, so the flat feature size is 64 * 7 * 7 = 3136.
         if dueling:
-            self.head: nn.Module = DuelingHead(3136, n_actions, hidden=512)
+            self.head: nn.Module = DuelingHead(3136, n_actions, hidden=512, atoms=atoms, linear=linear)
         else:
-            self.head = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, n_actions))
+            self.head = nn.Sequential(linear(3136, 512), nn.ReLU(), linear(512, n_actions * atoms))
         self.to(device)
         if torch.device(device).type == "cpu":
             # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: a batch-32 fp32
             # update takes ~26 % less time (benchmarks/update_time.py). The values are unchanged.
             self.to(memory_format=torch.channels_last)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.torso(obs.float() / 255.0))
 
 
@@ -105,11 +215,13 @@ NETWORKS = {"mlp": QNetwork, "nature_cnn": NatureCNN}
 
 def describe(config: dict) -> str:
     """'a dueling NatureCNN with 4 input frames and 6 actions', for error lines."""
-    dueling = "dueling " if config.get("dueling") else ""
+    kind = ("dueling " if config.get("dueling") else "") + ("noisy " if config.get("noisy") else "")
+    if config.get("atoms", 1) > 1:
+        kind += f"distributional ({config['atoms']} atoms) "
     if config.get("kind") == "nature_cnn":
-        return f"a {dueling}NatureCNN with {config['in_channels']} input frames and {config['n_actions']} actions"
+        return f"a {kind}NatureCNN with {config['in_channels']} input frames and {config['n_actions']} actions"
     if config.get("kind") == "mlp":
-        return f"a {dueling}MLP for {config['obs_dim']}-dim observations with {config['n_actions']} actions"
+        return f"a {kind}MLP for {config['obs_dim']}-dim observations with {config['n_actions']} actions"
     return f"a network of unknown kind {config.get('kind')!r}"
 
 

@@ -113,6 +113,11 @@ RANGES: dict[str, Range] = {
     "per_alpha": UNIT,
     "per_beta0": UNIT,
     "per_eps": Range(0, above=True),
+    "adam_eps": Range(0, above=True),
+    "atoms": Range(2, 1001),
+    "v_min": Range(-1e6, 1e6),
+    "v_max": Range(-1e6, 1e6),
+    "noisy_sigma0": Range(0),
     # scripts/render.py
     "max_steps": Range(1),
     "games": Range(1),
@@ -146,6 +151,8 @@ def check_args(args: Any) -> None:
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
+    if "v_min" in a and "v_max" in a:
+        need(a["v_min"] < a["v_max"], f"--v-min {a['v_min']} must be below --v-max {a['v_max']}")
     if "n_step" in a and "buffer_size" in a:
         need(a["n_step"] <= a["buffer_size"], f"--n-step {a['n_step']} is larger than --buffer-size {a['buffer_size']}")
     if "learning_starts" in a and "batch_size" in a:

@@ -12,6 +12,14 @@ window), so the target is one line whatever the replay does:
 - ``dqn_loss(q_sa, target, kind, weights=None)``: ``"mse"`` (mean squared TD error) or ``"huber"``
   (smooth L1), averaged over the batch, weighted by ``weights`` when given (prioritized replay's
   importance-sampling weights).
+- ``categorical_target(rewards, discounts, next_probs, support)``: the distributional target of C51
+  (Bellemare et al. 2017). Each atom z_j of the next state's distribution moves to
+  ``R + discount * z_j``, clipped to ``[v_min, v_max]``, and its probability is split between the
+  two atoms around that point in proportion to closeness (all of it to one atom when it lands
+  exactly on it). The result is a distribution on the same support, ``(B, atoms)``; with nothing
+  clipped its mean is ``R + discount * E[z]``, the scalar TD target.
+- ``categorical_loss(log_probs_sa, target)``: the cross-entropy ``-sum_j m_j log p_j`` of each
+  transition, ``(B,)``: the loss to average (with weights) and, for prioritized replay, the priority.
 
 Only a termination (a true end of the MDP) zeroes the discount. A time-limit truncation is not an
 end of the task: the buffer keeps its discount and bootstraps from the true last observation.
@@ -57,3 +65,25 @@ def dqn_loss(q_sa: torch.Tensor, target: torch.Tensor, kind: str = "mse",
     else:
         raise ValueError(f"loss kind must be 'mse' or 'huber', got {kind!r}")
     return losses if weights is None else (weights.float() * losses).mean()
+
+
+@torch.no_grad()
+def categorical_target(rewards: torch.Tensor, discounts: torch.Tensor, next_probs: torch.Tensor,
+                       support: torch.Tensor) -> torch.Tensor:
+    """C51's projected target distribution ``(B, atoms)`` (see the module docstring)."""
+    support = support.float()
+    v_min, v_max, atoms = support[0], support[-1], support.numel()
+    moved = (rewards.float()[:, None] + discounts.float()[:, None] * support[None, :]).clamp(v_min, v_max)
+    position = (moved - v_min) / ((v_max - v_min) / (atoms - 1))  # in units of atoms, in [0, atoms - 1]
+    lower, upper = position.floor().long(), position.ceil().long()
+    next_probs = next_probs.float()
+    target = torch.zeros_like(next_probs)
+    # Landing exactly on an atom (lower == upper) gives it all the probability: the first weight is 1 there.
+    target.scatter_add_(1, lower, next_probs * (upper - position + (lower == upper).float()))
+    target.scatter_add_(1, upper, next_probs * (position - lower))
+    return target
+
+
+def categorical_loss(log_probs_sa: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy between the projected target and the predicted distribution, per transition ``(B,)``."""
+    return -(target.detach() * log_probs_sa.float()).sum(dim=-1)

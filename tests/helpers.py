@@ -20,8 +20,9 @@ CLASSIC_TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffe
 ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-size", "200", "--batch-size", "8",
               "--target-network-frequency", "50", "--eval-freq", "120", "--eval-episodes", "1",
               "--eval-max-steps", "30", "--checkpoint-freq", "120"]
-CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep_dqn_cartpole", "per_dqn_cartpole"]
-ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari"]
+CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep_dqn_cartpole", "per_dqn_cartpole",
+           "rainbow_cartpole"]
+ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari", "rainbow_atari"]
 TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI}}
 
 

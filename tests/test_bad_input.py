@@ -114,8 +114,9 @@ FLAGS = {
     "swanlab": (["--swanlab"], ["--swanlab"]),
     "no-optimize-memory-usage": (["--no-optimize-memory-usage"], ["--no-optimize-memory-usage"]),
 }
-ATARI_FLAGS = {"swanlab", "no-optimize-memory-usage"}  # flags only the Atari files have
-FLAG_PAIRS = [(algo, case) for algo in CLASSIC + ATARI for case in FLAGS if algo in ATARI or case not in ATARI_FLAGS]
+NEEDS = {"swanlab": "swanlab", "no-optimize-memory-usage": "optimize_memory_usage"}  # cases for flags few files have
+FLAG_PAIRS = [(algo, case) for algo in CLASSIC + ATARI for case in FLAGS
+              if NEEDS.get(case, "seed") in {f.name for f in dataclasses.fields(args_class(f"algos/{algo}.py"))}]
 
 # case -> (extra args, texts): refused by pick_device, right after the flags, before any env
 DEVICES = {

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
-from dqn_core.networks import DuelingHead, NatureCNN, QNetwork, build_q_network, describe
+from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe
 from dqn_core.schedules import linear_schedule
-from dqn_core.td import double_td_target, dqn_loss, td_target
+from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
 # Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps):
@@ -130,3 +132,110 @@ def test_network_configs_name_their_kind_and_rebuild():
     assert describe(NatureCNN(6, dueling=True).config) == "a dueling NatureCNN with 4 input frames and 6 actions"
     with pytest.raises(ValueError, match="unknown network kind None"):
         build_q_network({"obs_dim": 4, "n_actions": 2})  # a config without a kind is not guessed at
+
+
+# -- C51 and noisy layers ---------------------------------------------------------------------------------------------
+
+SUPPORT = torch.tensor([0.0, 1.0, 2.0])
+
+
+def test_categorical_target_by_hand():
+    next_probs = torch.tensor([[0.2, 0.5, 0.3], [0.2, 0.5, 0.3], [0.2, 0.5, 0.3]])
+    # row 0: atoms move to 0.5 + 0.5 * [0, 1, 2] = [0.5, 1.0, 1.5]: 0.2 splits 0.1 / 0.1 between atoms 0 and 1,
+    #        0.5 lands on atom 1, 0.3 splits 0.15 / 0.15 between atoms 1 and 2
+    # row 1: R = 2, discount 0.5: [2, 2.5, 3] clipped to 2: everything on the last atom
+    # row 2: a termination (discount 0): every atom moves to R = 0.25: 0.75 to atom 0, 0.25 to atom 1
+    target = categorical_target(torch.tensor([0.5, 2.0, 0.25]), torch.tensor([0.5, 0.5, 0.0]), next_probs, SUPPORT)
+    torch.testing.assert_close(target, torch.tensor([[0.1, 0.75, 0.15], [0.0, 0.0, 1.0], [0.75, 0.25, 0.0]]))
+    # nothing clipped in row 0: its mean is the scalar TD target 0.5 + 0.5 * E[z] = 0.5 + 0.5 * 1.1 = 1.05
+    assert (target[0] * SUPPORT).sum().item() == pytest.approx(1.05)
+
+
+def naive_projection(rewards, discounts, next_probs, support):
+    v_min, v_max = support[0].item(), support[-1].item()
+    delta = (v_max - v_min) / (len(support) - 1)
+    target = torch.zeros_like(next_probs)
+    for i in range(len(rewards)):
+        for j, z in enumerate(support.tolist()):
+            moved = min(max(rewards[i].item() + discounts[i].item() * z, v_min), v_max)
+            position = (moved - v_min) / delta
+            low, high = math.floor(position), math.ceil(position)
+            if low == high:
+                target[i, low] += next_probs[i, j]
+            else:
+                target[i, low] += next_probs[i, j] * (high - position)
+                target[i, high] += next_probs[i, j] * (position - low)
+    return target
+
+
+@pytest.mark.parametrize("atoms", [2, 5, 51])
+def test_categorical_target_matches_a_naive_loop_and_keeps_the_mean(atoms):
+    gen = torch.Generator().manual_seed(atoms)
+    support = torch.linspace(-10, 10, atoms)
+    next_probs = torch.softmax(torch.randn(64, atoms, generator=gen), dim=1)
+    rewards = torch.randn(64, generator=gen) * 3
+    discounts = torch.rand(64, generator=gen) * (torch.rand(64, generator=gen) > 0.2)  # some terminations
+    target = categorical_target(rewards, discounts, next_probs, support)
+    torch.testing.assert_close(target, naive_projection(rewards, discounts, next_probs, support), atol=1e-5, rtol=0)
+    torch.testing.assert_close(target.sum(1), torch.ones(64))
+    unclipped = ((rewards[:, None] + discounts[:, None] * support).abs() <= 10).all(dim=1)
+    scalar = rewards + discounts * (next_probs * support).sum(1)
+    torch.testing.assert_close((target * support).sum(1)[unclipped], scalar[unclipped], atol=1e-4, rtol=0)
+
+
+def test_a_one_atom_distribution_gives_the_scalar_td_target():
+    """With all the next state's probability on one atom z, and R + discount * z on an atom, the target is a
+    one-atom distribution at exactly the scalar TD target."""
+    support = torch.linspace(-10, 10, 21)  # atoms 1 apart
+    next_probs = torch.zeros(2, 21)
+    next_probs[0, 15], next_probs[1, 3] = 1.0, 1.0  # z = 5 and z = -7
+    rewards, discounts = torch.tensor([1.0, -3.0]), torch.tensor([0.8, 1.0])
+    target = categorical_target(rewards, discounts, next_probs, support)
+    scalar = td_target(rewards, discounts, torch.tensor([[5.0], [-7.0]]))  # one action worth z
+    assert scalar.tolist() == [5.0, -10.0]
+    assert torch.equal(target.argmax(1), ((scalar + 10) / 1).long()) and torch.equal(target.max(1).values,
+                                                                                       torch.ones(2))
+    assert (target * support).sum(1).tolist() == scalar.tolist()
+
+
+def test_categorical_loss_is_the_cross_entropy():
+    target = torch.tensor([[0.1, 0.75, 0.15]])
+    log_probs = torch.log(torch.tensor([[0.2, 0.5, 0.3]]))
+    expected = -(0.1 * math.log(0.2) + 0.75 * math.log(0.5) + 0.15 * math.log(0.3))
+    assert categorical_loss(log_probs, target).item() == pytest.approx(expected)
+
+
+def test_noisy_linear_resamples_its_noise_and_is_noise_free_in_eval_mode():
+    torch.manual_seed(0)
+    layer = NoisyLinear(16, 4, sigma0=0.5)
+    assert torch.all(layer.weight_sigma == 0.5 / 4) and layer.weight_mu.abs().max() <= 1 / 4
+    x = torch.randn(3, 16)
+    first = layer(x)
+    assert torch.equal(layer(x), first)  # the noise changes only when asked to
+    layer.reset_noise()
+    assert not torch.allclose(layer(x), first)
+    layer.eval()
+    clean = layer(x)
+    torch.testing.assert_close(clean, x @ layer.weight_mu.T + layer.bias_mu)
+    layer.reset_noise()
+    assert torch.equal(layer(x), clean)  # eval mode ignores the noise
+    assert {"eps_in", "eps_out"} <= set(layer.state_dict())  # the noise is saved: exact resume
+
+
+@pytest.mark.parametrize("dueling", [False, True])
+def test_distributional_noisy_networks(dueling):
+    torch.manual_seed(0)
+    for net, obs in ((NatureCNN(6, dueling=dueling, atoms=51, noisy=True), torch.randint(0, 256, (2, 4, 84, 84),
+                                                                                          dtype=torch.uint8)),
+                     (QNetwork(4, 2, dueling=dueling, atoms=11, v_min=-5, v_max=5, noisy=True), torch.randn(2, 4))):
+        log_probs = net.log_probs(obs)
+        assert log_probs.shape == (2, net.n_actions, net.atoms)
+        torch.testing.assert_close(log_probs.exp().sum(-1), torch.ones(2, net.n_actions))
+        torch.testing.assert_close(net(obs), (log_probs.exp() * net.support).sum(-1))  # Q = E[z]
+        again = build_q_network(net.config)
+        assert again.config == net.config and again.config["noisy"] and again.atoms == net.atoms
+        before = net(obs)
+        net.reset_noise()
+        assert not torch.allclose(net(obs), before)
+        net.eval()
+        assert torch.equal(net(obs), net(obs))
