@@ -17,7 +17,9 @@
   ``b = mu_b + sigma_b * f(eps_out)``, ``f(x) = sign(x) sqrt(|x|)``, with ``mu`` drawn from
   ``U(-1/sqrt(in), 1/sqrt(in))`` and ``sigma`` set to ``sigma0 / sqrt(in)``. The noise changes only
   when ``reset_noise()`` is called; in eval mode (``.eval()``) the layer is noise-free, ``w = mu_w``.
-  The noise is a buffer, so checkpoints hold it and resume stays exact.
+  The noise is a buffer, so checkpoints hold it and resume stays exact. The forward computes
+  ``mu_w x + f(eps_out) * (sigma_w (f(eps_in) * x)) + b``, the same thing without building the noisy
+  weight matrix.
 
 Both networks take the same options:
 
@@ -70,10 +72,12 @@ class NoisyLinear(nn.Module):
         self.eps_out.copy_(self._scaled(self.out_features, self.eps_out.device))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = F.linear(x, self.weight_mu, self.bias_mu)
         if not self.training:
-            return F.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
-        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+            return out
+        # (sigma * outer(eps_out, eps_in)) x == eps_out * (sigma (eps_in * x)): the same noisy layer without building
+        # its 3136 x 512 noisy weight matrix, which cost more here than the two matrix products.
+        return out + (F.linear(x * self.eps_in, self.weight_sigma) + self.bias_sigma) * self.eps_out
 
 
 Linear = Callable[[int, int], nn.Module]

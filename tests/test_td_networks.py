@@ -239,3 +239,12 @@ def test_distributional_noisy_networks(dueling):
         assert not torch.allclose(net(obs), before)
         net.eval()
         assert torch.equal(net(obs), net(obs))
+
+
+def test_noisy_linear_computes_the_factorized_noisy_weights():
+    torch.manual_seed(1)
+    layer = NoisyLinear(8, 3)
+    x = torch.randn(2, 8)
+    weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
+    bias = layer.bias_mu + layer.bias_sigma * layer.eps_out
+    torch.testing.assert_close(layer(x), x @ weight.T + bias)
