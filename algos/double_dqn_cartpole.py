@@ -41,7 +41,9 @@ class Args:
     run_name: str | None = None
     """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "CartPole-v1"
-    """gymnasium id of a task with a Box observation and a Discrete action space"""
+    """gymnasium id of a task with a Box or Discrete (one-hot encoded) observation and Discrete actions"""
+    hidden: tuple[int, ...] = (120, 84)
+    """sizes of the MLP's hidden layers (CleanRL's CartPole network), each in [1, 4096]"""
     total_timesteps: int = 500_000
     """environment steps to train for, >= 1"""
     learning_rate: float = 2.5e-4
@@ -96,7 +98,7 @@ if __name__ == "__main__":
     eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000)
     obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
 
-    q_network = QNetwork(obs_dim, n_actions).to(device)
+    q_network = QNetwork(obs_dim, n_actions, hidden=args.hidden).to(device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

@@ -8,9 +8,10 @@
   ``--repeats``: ``sample(batch)`` for the uniform buffers; ``sample(batch, beta)`` followed by
   ``update_priorities`` of that batch for the prioritized ones, as a training step does. Bytes per
   transition include the sum tree.
-- Pong learning phase: ``algos/dqn_atari.py`` and ``algos/per_dqn_atari.py`` with the settings of
-  ``training_sps.py`` (buffer 10k, batch 32, train every 4, ``--pong-warmup`` steps before learning,
-  ``--pong-steps`` timed), ``--rounds`` interleaved rounds, the median reported.
+- Pong learning phase: ``algos/dqn_atari.py``, ``algos/per_dqn_atari.py`` and ``algos/rainbow_atari.py``
+  with the settings of ``training_sps.py`` (buffer 10k, batch 32, train every 4, ``--pong-warmup`` steps
+  before learning, ``--pong-steps`` timed; Rainbow with its own hyperparameters otherwise),
+  ``--rounds`` interleaved rounds, the median reported.
 
 Writes ``benchmarks/results/per_nstep.json``.
 """
@@ -98,13 +99,14 @@ if __name__ == "__main__":
             gc.collect()
     pong = []
     flags = ["--total-timesteps", str(args.pong_warmup + args.pong_steps), "--learning-starts", str(args.pong_warmup)]
+    scripts = ("algos/dqn_atari.py", "algos/per_dqn_atari.py", "algos/rainbow_atari.py")
     for round_ in range(args.rounds):
-        for script in ("algos/dqn_atari.py", "algos/per_dqn_atari.py"):
-            _, learning = ours(script, *flags)
+        for script in scripts:
+            _, learning = ours(script, *flags, "--buffer-size", "10000")
             pong.append({"round": round_, "script": script, "learning_sps": learning})
             print(pong[-1], flush=True)
-    medians = {s: statistics.median(r["learning_sps"] for r in pong if r["script"] == s)
-               for s in ("algos/dqn_atari.py", "algos/per_dqn_atari.py")} if pong else {}
+    medians = {s: statistics.median(r["learning_sps"] for r in pong if r["script"] == s) for s in scripts} \
+        if pong else {}
 
     print("\n| buffer | capacity | bytes / transition | "
           + " | ".join(f"replay step, batch {b} (ms)" for b in args.batches) + " |")
@@ -113,9 +115,10 @@ if __name__ == "__main__":
         print(f"| {r['buffer']} | {r['capacity']:,} | {r['bytes_per_transition']:,.0f} | "
               + " | ".join(f"{r[f'step_ms_batch{b}']:.3f}" for b in args.batches) + " |")
     if medians:
-        base, per = medians["algos/dqn_atari.py"], medians["algos/per_dqn_atari.py"]
-        print(f"\nPong learning phase, median of {args.rounds}: dqn_atari {base:.0f} steps/s, per_dqn_atari "
-              f"{per:.0f} steps/s ({100 * (1 - per / base):+.1f} % slower)")
+        base = medians["algos/dqn_atari.py"]
+        print(f"\nPong learning phase, median of {args.rounds} rounds (steps/s):")
+        for script, sps in medians.items():
+            print(f"  {script}: {sps:.0f} ({100 * (1 - sps / base):+.1f} % slower than dqn_atari.py)")
     out = Path(__file__).resolve().parent / "results" / "per_nstep.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "buffers": rows,
                                "pong_learning_phase": pong, "pong_median_sps": medians}, indent=2) + "\n")

@@ -18,9 +18,12 @@ of another family.
 - ``did_you_mean(name, known, key=None)``: the closest known name, for those lines.
 - ``check_discrete(env, env_id)`` / ``check_vector_obs(env, env_id)``: ``UsageError`` unless the
   actions are ``Discrete`` / the observation is a flat ``Box`` vector.
-- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + those checks +
-  ``EpisodeStats``, for the MLP files. ``seed`` seeds the action and observation spaces; pass it to
-  the first ``env.reset(seed=...)`` too.
+- ``OneHot(env)``: a ``Discrete(n)`` observation (FrozenLake's cell, GridWorld's index) becomes a
+  float32 one-hot vector of length n, ``Box(0, 1, (n,))``.
+- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + ``OneHot`` for a
+  discrete observation + those checks + ``EpisodeStats``, for the MLP files. ``seed`` seeds the
+  action and observation spaces; pass it to the first ``env.reset(seed=...)`` too. Our own ids
+  (``dqn/GridWorld-v0`` and the others of ``dqn_core.gridworld``) are registered on import.
 
 Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so
 ``gym.make(env.spec)`` rebuilds the same chain and gymnasium's ``check_env`` passes on it.
@@ -34,16 +37,37 @@ from collections.abc import Callable
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
+import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
+from dqn_core import gridworld
 from dqn_core.errors import UsageError
+
+gridworld.register()
 
 Info = dict[str, Any]
 Step = tuple[Any, SupportsFloat, bool, bool, Info]
 
 # gymnasium entry-point module -> the extra of this project that installs what it needs
 _EXTRAS = {"gymnasium.envs.box2d": "box2d"}
+
+
+class OneHot(gym.ObservationWrapper, RecordConstructorArgs):
+    """A Discrete(n) observation as a float32 one-hot vector of length n."""
+
+    def __init__(self, env: gym.Env) -> None:
+        RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
+        if not isinstance(env.observation_space, spaces.Discrete):
+            raise TypeError(f"OneHot needs a Discrete observation space, got {env.observation_space}")
+        self.n, self.first = int(env.observation_space.n), int(env.observation_space.start)
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(self.n,), dtype=np.float32)
+
+    def observation(self, observation: Any) -> np.ndarray:
+        vector = np.zeros(self.n, dtype=np.float32)
+        vector[int(observation) - self.first] = 1.0
+        return vector
 
 
 class EpisodeStats(gym.Wrapper, RecordConstructorArgs):
@@ -142,6 +166,8 @@ def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | No
         raise UsageError(f"{env_id} is an Atari game with image observations; use algos/dqn_atari.py")
     env = gym_make(env_id, hint="; for Atari games use algos/dqn_atari.py", render_mode=render_mode)
     check_discrete(env, env_id)
+    if isinstance(env.observation_space, spaces.Discrete):
+        env = OneHot(env)
     check_vector_obs(env, env_id)
     env = EpisodeStats(env)
     seed_spaces(env, seed)

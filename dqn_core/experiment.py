@@ -40,7 +40,8 @@ Guarantees:
   refused in one line unless ``--run-name`` names a new folder. A fresh run never writes into a
   folder that already holds a run.
 - Model files (``best_model.pt``, ``final_model.pt``) hold ``{"format", "q_network", "network",
-  "env_id", "algo", "step"}``; ``load_model`` rebuilds the network from them (or from a checkpoint).
+  "env_id", "algo", "step"}``; ``load_model`` rebuilds the network from them (or from a checkpoint),
+  and ``env_for_model`` builds the env it plays, checked against the network's input and actions.
 """
 
 from __future__ import annotations
@@ -107,6 +108,31 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[to
     q_network = build_q_network(saved["network"], device)
     q_network.load_state_dict(weights)
     return q_network.eval(), saved
+
+
+def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = None, seed: int | None = None,
+                  render_mode: str | None = None) -> gym.Env:
+    """The env a model file plays: its own env id (or ``env_id``), built the way its network expects."""
+    network = saved["network"]
+    env_id = env_id or saved["env_id"]
+    pixels = network["kind"] == "nature_cnn"
+    try:
+        if pixels:
+            from dqn_core.atari import make_atari_env  # only pixel models load the emulator
+
+            env = make_atari_env(env_id, seed=seed, frame_stack=network["in_channels"], render_mode=render_mode)
+        else:
+            from dqn_core.envs import make_classic_env
+
+            env = make_classic_env(env_id, seed=seed, render_mode=render_mode)
+    except UsageError as err:
+        raise UsageError(f"{path} holds {describe(network)} and cannot play {env_id}: {err}") from None
+    n_actions, obs_shape = int(env.action_space.n), tuple(env.observation_space.shape)
+    expected = (network["in_channels"], 84, 84) if pixels else (network["obs_dim"],)
+    if network["n_actions"] != n_actions or obs_shape != expected:
+        raise UsageError(f"{path} was trained for {network['n_actions']} actions and observations "
+                         f"{expected}; {env_id} has {n_actions} and {obs_shape}")
+    return env
 
 
 def _state_of(part: Any) -> Any:

@@ -118,6 +118,9 @@ RANGES: dict[str, Range] = {
     "v_min": Range(-1e6, 1e6),
     "v_max": Range(-1e6, 1e6),
     "noisy_sigma0": Range(0),
+    "step_cost": UNIT,
+    # scripts/check_task.py
+    "steps": Range(1),
     # scripts/render.py
     "max_steps": Range(1),
     "games": Range(1),
@@ -151,6 +154,9 @@ def check_args(args: Any) -> None:
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
+    if "hidden" in a:
+        need(len(a["hidden"]) >= 1 and all(1 <= h <= 4096 for h in a["hidden"]),
+             f"--hidden needs one or more layer sizes, each in [1, 4096], got {' '.join(map(str, a['hidden']))}")
     if "v_min" in a and "v_max" in a:
         need(a["v_min"] < a["v_max"], f"--v-min {a['v_min']} must be below --v-max {a['v_max']}")
     if "n_step" in a and "buffer_size" in a:

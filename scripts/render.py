@@ -20,12 +20,10 @@ import gymnasium as gym
 import imageio.v2 as imageio
 import numpy as np
 
-from dqn_core.atari import make_atari_env
-from dqn_core.envs import episode_stats, make_classic_env
+from dqn_core.envs import episode_stats
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import greedy_action
-from dqn_core.experiment import load_model
-from dqn_core.networks import describe
+from dqn_core.experiment import env_for_model, load_model
 from dqn_core.run import parse_args, pick_device
 
 
@@ -62,22 +60,9 @@ if __name__ == "__main__":
         raise UsageError(f"--output must end in .gif or .mp4, got {args.output!r}")
     device = pick_device(args.device)
     q_network, saved = load_model(args.model, device)
-    network = saved["network"]
     env_id = args.env_id or saved["env_id"]
-    pixels = network["kind"] == "nature_cnn"
-    try:
-        if pixels:
-            env = make_atari_env(env_id, seed=args.seed, frame_stack=network["in_channels"], render_mode="rgb_array")
-        else:
-            env = make_classic_env(env_id, seed=args.seed, render_mode="rgb_array")
-    except UsageError as err:
-        raise UsageError(f"{args.model} holds {describe(network)} and cannot play {env_id}: {err}") from None
+    env = env_for_model(args.model, saved, env_id, seed=args.seed, render_mode="rgb_array")
     n_actions = int(env.action_space.n)
-    obs_shape = env.observation_space.shape
-    expected = (network["in_channels"], 84, 84) if pixels else (network["obs_dim"],)
-    if network["n_actions"] != n_actions or tuple(obs_shape) != expected:
-        raise UsageError(f"{args.model} was trained for {network['n_actions']} actions and observations "
-                         f"{expected}; {env_id} has {n_actions} and {tuple(obs_shape)}")
 
     rng = np.random.default_rng(args.seed)
     frames, returns = [], []

@@ -22,6 +22,8 @@ BUILDERS = {  # every env the library builds
     "atari-no-life-loss-no-clip": lambda: make_atari_env("BreakoutNoFrameskip-v4", episodic_life=False,
                                                          clip_reward=False, frame_stack=2),
     "classic": lambda: make_classic_env("CartPole-v1"),
+    "one-hot": lambda: make_classic_env("FrozenLake-v1"),
+    "gridworld": lambda: make_classic_env("dqn/GridWorld-v0"),
 }
 
 

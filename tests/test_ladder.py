@@ -1,0 +1,109 @@
+"""The task ladder: GridWorld and its exact solution, tabular Q-learning, one-hot observations, the task probe,
+the Q-value plot."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dqn_core.envs import OneHot, make_classic_env
+from dqn_core.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
+from tests.helpers import run_in_process
+
+SMALL = "S.#\n..G"
+TRAPPED = "S.T\n...\n..G"
+
+
+def test_gridworld_moves_walls_traps_goal_and_time_limit():
+    env = GridWorld(TRAPPED, obs="coords", step_cost=0.1, max_steps=3)
+    obs, _ = env.reset(seed=0)
+    assert obs.tolist() == [0.0, 0.0]
+    assert env.step(0)[1:4] == (-0.1, False, False)  # up, off the map: stays, pays the step
+    assert env.position == (0, 0)
+    assert env.step(1)[1:4] == (-0.1, False, False)  # right
+    assert env.step(1)[1:4] == (-1.0, True, False)  # into the trap: the end, with its penalty
+    env.reset()
+    for action in (2, 2, 1):  # down, down, right: the third step hits the time limit
+        _, reward, terminated, truncated, _ = env.step(action)
+    assert (terminated, truncated) == (False, True)
+    env = GridWorld(SMALL, obs="index")
+    env.reset()
+    assert env.step(1)[0] == 1 and env.step(1)[0] == 1  # right, then into the wall: stays at cell 1
+    assert env.step(2)[0] == 4 and env.step(1)[1:3] == (1.0, True)  # down, right: the goal
+
+
+def test_gridworld_observations_and_render():
+    assert GridWorld(obs="index").observation_space.n == 7 * 8
+    image, _ = GridWorld(obs="image").reset()
+    assert image.shape == (84, 84) and image.dtype == np.uint8
+    assert image[42, 42] == 192 and image[0, 0] == 64  # the agent at the centre; outside the map is wall
+    frame = GridWorld(render_mode="rgb_array")
+    frame.reset()
+    assert frame.render().shape == (7 * 16, 8 * 16, 3)
+    with pytest.raises(ValueError, match="exactly one S"):
+        parse("..G")
+    with pytest.raises(ValueError, match="unknown map characters"):
+        parse("S.X\n..G")
+
+
+def test_value_iteration_by_hand():
+    values, policy = value_iteration(SMALL, gamma=0.9, step_cost=0.01)
+    # S -> 3 steps to G at best: -0.01, -0.01, +1, discounted
+    assert values[0, 0] == pytest.approx(-0.01 - 0.9 * 0.01 + 0.81 * 1.0)
+    assert len(greedy_path(SMALL, policy)) - 1 == 3
+    _, policy = value_iteration(TRAPPED)
+    path = greedy_path(TRAPPED, policy)
+    assert len(path) - 1 == 4 and (0, 2) not in path  # around the trap, never through it
+    _, policy = value_iteration(DEFAULT_GRID)
+    assert len(greedy_path(DEFAULT_GRID, policy)) - 1 == 17
+
+
+def test_q_learning_finds_the_optimal_path(tmp_path, capsys):
+    (tmp_path / "map.txt").write_text(TRAPPED)
+    with pytest.raises(SystemExit) as done:
+        run_in_process("algos/q_learning_gridworld.py", "--map-file", str(tmp_path / "map.txt"),
+                       "--total-timesteps", "3000", "--seed", "1")
+    out = capsys.readouterr().out
+    assert done.value.code == 0, out
+    assert "optimal path (value iteration): 4 steps" in out and "greedy path of the Q-table:     4 steps" in out
+    with pytest.raises(SystemExit) as done:  # the default map in its default budget
+        run_in_process("algos/q_learning_gridworld.py")
+    assert done.value.code == 0 and "greedy path of the Q-table:     17 steps" in capsys.readouterr().out
+
+
+def test_discrete_observations_are_one_hot():
+    env = make_classic_env("FrozenLake-v1")
+    assert isinstance(env.env, OneHot) and env.observation_space.shape == (16,)
+    obs, _ = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.sum() == 1.0 and obs[0] == 1.0
+    grid = make_classic_env("dqn/GridWorld-v0")
+    assert grid.observation_space.shape == (56,)
+    assert make_classic_env("dqn/FrozenLakeNotSlippery-v1").unwrapped.spec.kwargs["is_slippery"] is False
+    with pytest.raises(TypeError, match="Discrete"):
+        OneHot(make_classic_env("CartPole-v1"))
+
+
+@pytest.mark.parametrize(("env_id", "lines"), [
+    ("CartPole-v1", ["[  ok] discrete actions", "start from    python algos/dqn_cartpole.py --env-id CartPole-v1"]),
+    ("MountainCar-v0", ["[  no] rewards within reasonable time: the reward is always -1 and no episode terminates",
+                        "n-step returns"]),
+    ("Pendulum-v1", ["[  no] discrete actions", "not a DQN task as it stands"]),
+    ("FrozenLake-v1", ["a cell index of 16", "algos/dqn_cartpole.py --env-id FrozenLake-v1"]),
+])
+def test_check_task_verdicts(capsys, env_id, lines):
+    run_in_process("scripts/check_task.py", "--env-id", env_id, "--steps", "3000")
+    out = capsys.readouterr().out
+    for line in lines:
+        assert line in out, out
+
+
+def test_q_values_plot_and_csv(tmp_path, capsys):
+    run_in_process("algos/dqn_cartpole.py", "--total-timesteps", "600", "--learning-starts", "200",
+                   "--batch-size", "32", "--eval-freq", "0", "--eval-episodes", "1", "--output-dir", str(tmp_path),
+                   "--run-name", "r")
+    run_in_process("scripts/q_values.py", "--model", str(tmp_path / "r" / "final_model.pt"),
+                   "--output", str(tmp_path / "q.png"))
+    assert (tmp_path / "q.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = (tmp_path / "q.csv").read_text().splitlines()
+    assert rows[0] == "step,action,reward,q_push_left,q_push_right" and len(rows) > 5
+    assert "wrote" in capsys.readouterr().out
