@@ -137,8 +137,12 @@ if __name__ == "__main__":
     batch = torch.arange(args.batch_size, device=device)
 
     for global_step in range(start_step, args.total_timesteps):
-        # act: greedy on the noisy online network; the noise does the exploring
-        action = greedy_action(q_network, obs, device)
+        # act: at random until learning starts (as DQN's epsilon = 1 start does), then greedy on the noisy online
+        # network: from there on, the noise does the exploring (a resumed run refills with its own policy)
+        if global_step < args.learning_starts:
+            action = int(rng.integers(n_actions))
+        else:
+            action = greedy_action(q_network, obs, device)
 
         # step and store; a life loss is terminated=True, but only a game over carries info["episode"]
         next_obs, reward, terminated, truncated, info = env.step(action)
