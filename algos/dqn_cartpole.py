@@ -1,4 +1,4 @@
-"""DQN on a classic-control task (vector observations, discrete actions), the whole loop in one file.
+"""DQN on any vector task (CartPole, Acrobot, MountainCar, LunarLander; FrozenLake, GridWorld one-hot), in one file.
 
     python algos/dqn_cartpole.py                       # CartPole-v1, CleanRL's settings
     python algos/dqn_cartpole.py --env-id Acrobot-v1

@@ -4,10 +4,11 @@
     python benchmarks/classic_control.py --envs CartPole-v1 --algos dqn_cartpole \
         --extra-args=--bf16 --name cartpole_bf16
 
-Each run is the training file with its defaults (500k steps, CleanRL's CartPole settings) and
-``--eval-freq 0``, so the number reported is the final greedy evaluation over ``--eval-episodes``
-episodes. Runs go ``--jobs`` at a time, each with one torch thread. Results: a markdown table on
-stdout and ``benchmarks/results/<name>.json`` (per-run returns, wall time, machine).
+Each run is the training file with its defaults (500k steps, CleanRL's CartPole settings), the
+flags in ``--extra-args``, and ``--eval-freq 0`` (or the benchmark's ``--eval-freq``, for curves),
+so the number reported is the final greedy evaluation over ``--eval-episodes`` episodes. Runs go
+``--jobs`` at a time, each with one torch thread. Results: a markdown table on stdout and
+``benchmarks/results/<name>.json`` (per-run returns, wall time, machine).
 """
 
 from __future__ import annotations
@@ -39,11 +40,13 @@ class Args:
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3])
     """seeds, one run each"""
     eval_episodes: int = 10
-    """greedy episodes of the final evaluation"""
+    """greedy episodes of each evaluation (the last one is the number reported)"""
+    eval_freq: int = 0
+    """steps between evaluations during training, for learning curves (0: only the final one)"""
     jobs: int = 2
     """runs at once (one torch thread each)"""
     extra_args: list[str] = field(default_factory=list)
-    """more flags for every run, e.g. --bf16"""
+    """more flags for every run, split at spaces, e.g. --extra-args=--bf16 "--extra-args=--total-timesteps 100000" """
     name: str = "classic_control"
     """results file name (benchmarks/results/<name>.json)"""
     output_dir: str = "/tmp/dqn_benchmarks"
@@ -62,10 +65,11 @@ def machine() -> dict[str, str]:
 
 
 def one_run(args: Args, env_id: str, algo: str, seed: int) -> dict:
-    run_name = f"{args.name}__{env_id}__{algo}__{seed}"
-    cmd = [sys.executable, f"algos/{algo}.py", "--env-id", env_id, "--seed", str(seed), "--eval-freq", "0",
-           "--eval-episodes", str(args.eval_episodes), "--output-dir", args.output_dir, "--run-name", run_name,
-           *args.extra_args]
+    run_name = f"{args.name}__{env_id.replace('/', '-')}__{algo}__{seed}"
+    cmd = [sys.executable, f"algos/{algo}.py", "--env-id", env_id, "--seed", str(seed),
+           "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
+           "--output-dir", args.output_dir, "--run-name", run_name,
+           *(word for extra in args.extra_args for word in extra.split())]
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
     start = time.time()
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)

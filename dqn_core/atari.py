@@ -46,7 +46,9 @@ Public API::
                    render_mode=None) -> gym.Env
     list_atari_env_ids() -> list[str]
 
-``make_atari_env`` accepts ``*NoFrameskip-v4`` ids and ``ALE/*-v5`` ids. For v5 ids it
+``make_atari_env`` accepts ``*NoFrameskip-v4`` ids and ``ALE/*-v5`` ids, and any other registered id whose
+observations are already ``(84, 84)`` uint8 frames (``dqn/GridWorldImage-v0``), which it only stacks
+(``make_image_env``). For v5 ids it
 passes ``frameskip=1, repeat_action_probability=0.0`` to ``gym.make``: v5 would otherwise
 skip 4 frames itself on top of ``MaxAndSkipEnv``'s 4 (16 frames per agent step), and its
 sticky actions (0.25) would make results differ from the NoFrameskip-v4 pipeline this
@@ -72,7 +74,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import EpisodeStats, Info, Step, did_you_mean, seed_spaces, wrapper_chain
+from dqn_core.envs import EpisodeStats, Info, Step, check_discrete, did_you_mean, seed_spaces, wrapper_chain
 from dqn_core.errors import UsageError
 
 ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no version banner on every env
@@ -336,6 +338,17 @@ def _unknown_id_message(env_id: str, known: list[str]) -> str:
     return message + LIST_ENVS_HINT
 
 
+def make_image_env(env: gym.Env, env_id: str, seed: int | None = None, frame_stack: int = 4) -> gym.Env:
+    """A non-Atari env that already gives ``(84, 84)`` uint8 frames (the GridWorld's image view): only
+    ``EpisodeStats`` and ``FrameStack``, so the Atari files, their CNN and their frame buffer train on it."""
+    check_discrete(env, env_id)
+    env = EpisodeStats(env)
+    if frame_stack >= 1:
+        env = FrameStack(env, k=frame_stack)
+    seed_spaces(env, seed)
+    return env
+
+
 def make_atari_env(
     env_id: str,
     seed: int | None = None,
@@ -356,7 +369,13 @@ def make_atari_env(
     known = list_atari_env_ids()
     if env_id not in known:
         if env_id in gym.registry and "ale_py" not in str(gym.registry[env_id].entry_point):
-            raise UsageError(f"{env_id} is not an Atari game; use algos/dqn_cartpole.py for vector observations")
+            env = gym.make(env_id, render_mode=render_mode)
+            space = env.observation_space
+            if isinstance(space, spaces.Box) and space.dtype == np.uint8 and space.shape == (screen_size,) * 2:
+                return make_image_env(env, env_id, seed, frame_stack)
+            raise UsageError(f"{env_id} is not an Atari game; use algos/dqn_cartpole.py for vector observations "
+                             f"(the pixel files take other envs only if they give ({screen_size}, {screen_size}) "
+                             "uint8 frames)")
         raise UsageError(_unknown_id_message(env_id, known))
     make_kwargs: dict[str, Any] = {}
     if env_id.startswith("ALE/"):

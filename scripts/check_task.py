@@ -82,10 +82,14 @@ def play(env: gym.Env, steps: int, seed: int) -> dict:
             length = 0
             env.reset()
     rewards = np.array(rewards)
-    usual = Counter(rewards.tolist()).most_common(1)[0][0]
-    signal = np.flatnonzero(rewards != usual)  # steps whose reward says something beyond the usual value
+    usual, count = Counter(rewards.tolist()).most_common(1)[0]
+    if count < steps / 2:  # a dense, shaped reward (LunarLander, Pendulum): every step carries a signal
+        usual = None
+    # steps whose reward says something beyond the usual value
+    signal = np.arange(steps) if usual is None else np.flatnonzero(rewards != usual)
     nonzero = np.flatnonzero(rewards != 0)
-    return {"usual": usual, "signal_rate": len(signal) / steps,
+    return {"usual": usual, "mean": float(rewards.mean()), "min": float(rewards.min()), "max": float(rewards.max()),
+            "signal_rate": len(signal) / steps,
             "first_signal": int(signal[0]) + 1 if len(signal) else None,
             "nonzero_rate": len(nonzero) / steps, "first_nonzero": int(nonzero[0]) + 1 if len(nonzero) else None,
             "lengths": lengths, "ends": ends, "unfinished": length}
@@ -116,7 +120,11 @@ def verdicts(env_id: str, env: gym.Env, stats: dict, steps: int) -> list[tuple[s
     episodes = sum(stats["ends"].values())
     terminated = stats["ends"]["terminated"]
     first = stats["first_signal"]
-    if first is not None:
+    if stats["usual"] is None:
+        out.append(("rewards within reasonable time", "ok",
+                    f"the reward changes from step to step (a dense reward, in [{stats['min']:g}, {stats['max']:g}]); "
+                    f"{terminated} of {episodes} episodes end by termination"))
+    elif first is not None:
         out.append(("rewards within reasonable time", "ok" if first < steps // 10 or terminated else "warn",
                     f"the reward first differs from its usual {stats['usual']:g} after {first} steps; "
                     f"{terminated} of {episodes} episodes end by termination"))
@@ -128,10 +136,11 @@ def verdicts(env_id: str, env: gym.Env, stats: dict, steps: int) -> list[tuple[s
         out.append(("rewards within reasonable time", "no", f"the reward is always {stats['usual']:g} and no episode "
                                                             "terminates: only the time limit ends them"))
     useful = stats["signal_rate"] > 0 or terminated > 0
+    met = ("the reward varies on every step" if stats["usual"] is None else
+           f"random play met a reward other than {stats['usual']:g} on {100 * stats['signal_rate']:.2f} % of steps")
     out.append(("epsilon-greedy reaches useful experience", "ok" if useful and stats["signal_rate"] + terminated / steps
                 > 1e-3 else "warn" if useful else "no",
-                f"random play met a reward other than {stats['usual']:g} on {100 * stats['signal_rate']:.2f} % of "
-                f"steps and a termination in {terminated} of {episodes} episodes"))
+                f"{met} and a termination in {terminated} of {episodes} episodes"))
     return out
 
 
@@ -147,8 +156,9 @@ def advice(env_id: str, env: gym.Env, results: list[tuple[str, str, str]]) -> st
         return "image observations outside Atari: the Nature CNN needs a frame pipeline for this env first"
     hard = [name for name, verdict, _ in results[2:] if verdict != "ok"]
     if hard:
-        start += ("   # sparse or rare signal: longer exploration (--exploration-fraction), n-step returns "
-                  f"(algos/nstep_dqn_*.py) or prioritized replay (algos/per_dqn_*.py); {', '.join(hard)}")
+        start += (f"\n              not ok: {', '.join(hard)}. For a sparse or rare signal try longer exploration "
+                  "(--exploration-fraction), n-step returns (algos/nstep_dqn_*.py) or prioritized replay "
+                  "(algos/per_dqn_*.py)")
     return start
 
 
@@ -167,8 +177,10 @@ if __name__ == "__main__":
     else:
         print(f"episodes      none finished in {args.steps} steps")
     first = stats["first_nonzero"]
+    usual = ("none (dense)" if stats["usual"] is None else f"{stats['usual']:g}")
     print(f"rewards       nonzero on {100 * stats['nonzero_rate']:.2f} % of steps, the first after "
-          f"{first if first is not None else 'never'} steps; usual value {stats['usual']:g}")
+          f"{first if first is not None else 'never'} steps; usual value {usual}; mean {stats['mean']:.3g}, "
+          f"range [{stats['min']:g}, {stats['max']:g}]")
     results = verdicts(args.env_id, env, stats, args.steps)
     for name, verdict, why in results:
         print(f"[{verdict:>4}] {name}: {why}")

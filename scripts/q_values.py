@@ -36,7 +36,7 @@ class Args:
     output: str = "q_values.png"
     """image to write (.png, .svg, .pdf); the CSV goes beside it"""
     env_id: str | None = None
-    """env to play (default: the one the model was trained on)"""
+    """env to play; None: the one the model was trained on"""
     max_steps: int = 1000
     """agent steps at most, >= 1"""
     epsilon: float = 0.0

@@ -34,7 +34,7 @@ class Args:
     output: str = "replay.gif"
     """where to write the replay: .gif or .mp4"""
     env_id: str | None = None
-    """env to play (default: the one the model was trained on)"""
+    """env to play; None: the one the model was trained on"""
     max_steps: int = 1800
     """agent steps to play in all, >= 1 (games are restarted until this is reached, or --games)"""
     games: int = 1

@@ -89,6 +89,7 @@ def test_discrete_observations_are_one_hot():
                         "n-step returns"]),
     ("Pendulum-v1", ["[  no] discrete actions", "not a DQN task as it stands"]),
     ("FrozenLake-v1", ["a cell index of 16", "algos/dqn_cartpole.py --env-id FrozenLake-v1"]),
+    ("Acrobot-v1", ["usual value -1; mean -1, range [-1, -1]", "episodes      6 finished, length 500.0"]),
 ])
 def test_check_task_verdicts(capsys, env_id, lines):
     run_in_process("scripts/check_task.py", "--env-id", env_id, "--steps", "3000")
@@ -107,3 +108,19 @@ def test_q_values_plot_and_csv(tmp_path, capsys):
     rows = (tmp_path / "q.csv").read_text().splitlines()
     assert rows[0] == "step,action,reward,q_push_left,q_push_right" and len(rows) > 5
     assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("script", "env_id"), [
+    ("algos/dqn_cartpole.py", "LunarLander-v3"),  # Box2D, from the dev extra
+    ("algos/double_dqn_cartpole.py", "MountainCar-v0"),
+    ("algos/dueling_dqn_cartpole.py", "dqn/FrozenLakeNotSlippery-v1"),  # one-hot, unchanged file
+    ("algos/dqn_atari.py", "dqn/GridWorldImage-v0"),  # the CNN and the frame buffer on a non-Atari image env
+])
+def test_ladder_tasks_train_with_the_existing_files(tmp_path, capsys, script, env_id):
+    run_in_process(script, "--env-id", env_id, "--total-timesteps", "400", "--learning-starts", "100",
+                   "--batch-size", "32", "--buffer-size", "400", "--eval-freq", "200", "--eval-episodes", "1",
+                   "--output-dir", str(tmp_path), "--run-name", "r")
+    assert "eval over 1 episodes" in capsys.readouterr().out
+    rows = (tmp_path / "r" / "eval.csv").read_text().splitlines()
+    assert len(rows) == 3  # header, step 200, step 400
+
