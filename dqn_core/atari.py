@@ -32,7 +32,7 @@ What each wrapper guarantees:
   DQN wrappers do; games such as Breakout do not start until FIRE is pressed.
 - ``ClipRewardEnv(env)``: reward becomes its sign, a float in ``{-1.0, 0.0, 1.0}``.
 - ``WarpFrame(env, size=84)``: RGB frame -> grayscale -> ``(size, size)`` uint8.
-- ``FrameStack(env, k=4)``: uint8 observations of shape ``(k, size, size)``, channels
+- ``FrameStack(env, k=4)`` (from ``dqn_core.envs``): uint8 observations of shape ``(k, size, size)``, channels
   first, oldest frame first. At reset the stack holds ``k`` copies of the first frame
   (the first frame is REPEATED, never zero-padded: this is a project-wide convention the
   replay buffer relies on when it rebuilds stacks near an episode start). Every call
@@ -74,7 +74,16 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import EpisodeStats, Info, Step, check_discrete, did_you_mean, seed_spaces, wrapper_chain
+from dqn_core.envs import (  # FrameStack lives in envs: every pixel family stacks with it
+    EpisodeStats,
+    FrameStack,
+    Info,
+    Step,
+    check_discrete,
+    did_you_mean,
+    seed_spaces,
+    wrapper_chain,
+)
 from dqn_core.errors import UsageError
 
 ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no version banner on every env
@@ -272,42 +281,6 @@ class WarpFrame(gym.ObservationWrapper, RecordConstructorArgs):
     def observation(self, observation: np.ndarray) -> np.ndarray:
         gray = cv2.cvtColor(observation, cv2.COLOR_RGB2GRAY)
         return cv2.resize(gray, (self.size, self.size), interpolation=cv2.INTER_AREA)
-
-
-class FrameStack(gym.Wrapper, RecordConstructorArgs):
-    """Stacks the last ``k`` frames on a new first axis, oldest first."""
-
-    def __init__(self, env: gym.Env, k: int = 4) -> None:
-        RecordConstructorArgs.__init__(self, k=k)
-        gym.Wrapper.__init__(self, env)
-        assert k >= 1
-        space = env.observation_space
-        assert isinstance(space, spaces.Box)
-        self.k = k
-        self.observation_space = spaces.Box(
-            low=np.repeat(space.low[None], k, axis=0),
-            high=np.repeat(space.high[None], k, axis=0),
-            dtype=space.dtype,
-        )
-        # Ring buffer: slot `_oldest` holds the oldest frame.
-        self._frames = np.zeros((k, *space.shape), dtype=space.dtype)
-        self._oldest = 0
-
-    def _stack(self) -> np.ndarray:
-        # np.concatenate always allocates, so callers never see internal memory.
-        return np.concatenate((self._frames[self._oldest :], self._frames[: self._oldest]))
-
-    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        self._frames[:] = obs  # k copies of the first frame, not zeros
-        self._oldest = 0
-        return self._stack(), info
-
-    def step(self, action: int) -> Step:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._frames[self._oldest] = obs  # overwrite the oldest frame
-        self._oldest = (self._oldest + 1) % self.k
-        return self._stack(), reward, terminated, truncated, info
 
 
 def list_atari_env_ids() -> list[str]:

@@ -28,7 +28,7 @@ the episode ends. With ``n_step=1`` the batch is the plain one-step batch, bit f
   vectorized gather. Guarantees:
 
   * a stack never mixes two episodes: before an episode's first frame, the stack repeats that frame,
-    exactly as ``dqn_core.atari.FrameStack`` fills its stack at reset (``add`` checks this);
+    exactly as ``dqn_core.envs.FrameStack`` fills its stack at reset (``add`` checks this);
   * a transition is only ever sampled while every frame of its obs and next_obs stacks is still in
     the ring (when short episodes use up the spare frames, the oldest transitions are dropped);
   * at 84x84 with stack 4 it uses under 7,200 bytes per transition (``nbytes``), about one frame.
@@ -387,7 +387,7 @@ class FrameReplayBuffer(_Ring):
             if not (obs == obs[-1]).all():
                 raise ValueError(
                     "an episode's first obs must repeat its first frame in every stack slot, "
-                    "as dqn_core.atari.FrameStack does at reset"
+                    "as dqn_core.envs.FrameStack does at reset"
                 )
             newest = self._write_frame(obs[-1])
             frames_back = 0

@@ -9,6 +9,9 @@ of another family.
   reports one (``info["episode_frame_number"]``, as the ALE does), else the number of steps. A
   reset's info may carry ``"noop_reward"``: what the reset's own no-op steps scored, counted in.
   Families put it under their life-loss and reward-clipping wrappers, so those never touch it.
+- ``FrameStack(env, k=4)``: uint8 frames ``(H, W)`` become ``(k, H, W)``, oldest first; at reset
+  the stack holds ``k`` copies of the first frame (repeated, never zero-padded: the frame replay
+  buffer relies on it), and every call returns a new array. Every pixel family stacks with it.
 - ``wrapper_chain(env)``: the env and every layer under it, outermost first, the base env last.
 - ``start_new_game(env)``: the next ``reset()`` starts a new full game, also under a wrapper that
   ends learning episodes at life losses. Such a wrapper has a public ``new_game()`` method that
@@ -93,6 +96,42 @@ class EpisodeStats(gym.Wrapper, RecordConstructorArgs):
         if terminated or truncated:
             info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
         return obs, reward, terminated, truncated, info
+
+
+class FrameStack(gym.Wrapper, RecordConstructorArgs):
+    """Stacks the last ``k`` frames on a new first axis, oldest first."""
+
+    def __init__(self, env: gym.Env, k: int = 4) -> None:
+        RecordConstructorArgs.__init__(self, k=k)
+        gym.Wrapper.__init__(self, env)
+        assert k >= 1
+        space = env.observation_space
+        assert isinstance(space, spaces.Box)
+        self.k = k
+        self.observation_space = spaces.Box(
+            low=np.repeat(space.low[None], k, axis=0),
+            high=np.repeat(space.high[None], k, axis=0),
+            dtype=space.dtype,
+        )
+        # Ring buffer: slot `_oldest` holds the oldest frame.
+        self._frames = np.zeros((k, *space.shape), dtype=space.dtype)
+        self._oldest = 0
+
+    def _stack(self) -> np.ndarray:
+        # np.concatenate always allocates, so callers never see internal memory.
+        return np.concatenate((self._frames[self._oldest :], self._frames[: self._oldest]))
+
+    def reset(self, *, seed: int | None = None, options: Info | None = None) -> tuple[np.ndarray, Info]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._frames[:] = obs  # k copies of the first frame, not zeros
+        self._oldest = 0
+        return self._stack(), info
+
+    def step(self, action: int) -> Step:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._frames[self._oldest] = obs  # overwrite the oldest frame
+        self._oldest = (self._oldest + 1) % self.k
+        return self._stack(), reward, terminated, truncated, info
 
 
 def wrapper_chain(env: gym.Env) -> list[gym.Env]:

@@ -117,7 +117,15 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
     env_id = env_id or saved["env_id"]
     pixels = network["kind"] == "nature_cnn"
     try:
-        if pixels:
+        if pixels and env_id.startswith("Vizdoom"):
+            from dqn_core.vizdoom import make_vizdoom_env
+
+            trained = saved.get("args", {})  # the env settings the model was trained with
+            env = make_vizdoom_env(env_id, seed=seed, frame_stack=network["in_channels"],
+                                   frame_skip=trained.get("frame_skip", 4),
+                                   screen_size=network.get("frame_size", (84, 84)), actions=trained.get("actions"),
+                                   render_mode=render_mode)
+        elif pixels:
             from dqn_core.atari import make_atari_env  # only pixel models load the emulator
 
             env = make_atari_env(env_id, seed=seed, frame_stack=network["in_channels"], render_mode=render_mode)
@@ -128,7 +136,7 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
     except UsageError as err:
         raise UsageError(f"{path} holds {describe(network)} and cannot play {env_id}: {err}") from None
     n_actions, obs_shape = int(env.action_space.n), tuple(env.observation_space.shape)
-    expected = (network["in_channels"], 84, 84) if pixels else (network["obs_dim"],)
+    expected = (network["in_channels"], *network.get("frame_size", (84, 84))) if pixels else (network["obs_dim"],)
     if network["n_actions"] != n_actions or obs_shape != expected:
         raise UsageError(f"{path} was trained for {network['n_actions']} actions and observations "
                          f"{expected}; {env_id} has {n_actions} and {obs_shape}")
@@ -363,7 +371,7 @@ class Experiment:
 
     def _model_payload(self, step: int) -> dict[str, Any]:
         return {"format": FORMAT, "q_network": self.q_network.state_dict(), "network": self.q_network.config,
-                "env_id": self.args.env_id, "algo": self.algo, "step": step}
+                "env_id": self.args.env_id, "algo": self.algo, "step": step, "args": dataclasses.asdict(self.args)}
 
     def _checkpoint(self, step: int, nonfinite: bool = False) -> Path:
         parts = {name: None if name == "buffer" and not self.args.save_buffer else _state_of(part)

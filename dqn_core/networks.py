@@ -3,9 +3,10 @@
 - ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False, ...)``: an MLP for
   low-dimensional observations (CleanRL's CartPole sizes by default). Input: float tensor
   ``(B, obs_dim)``.
-- ``NatureCNN(n_actions, in_channels=4, dueling=False, ..., device="cpu")``: the Nature-DQN torso
-  (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack
-  ``(B, C, 84, 84)`` as stored by the env and the replay buffer; ``forward`` casts to float and
+- ``NatureCNN(n_actions, in_channels=4, dueling=False, ..., frame_size=(84, 84), device="cpu")``: the
+  Nature-DQN torso (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack
+  ``(B, C, H, W)`` as stored by the env and the replay buffer, ``(H, W) = frame_size`` (at least
+  36x36; ``nature_features`` gives the flat size, 3136 for 84x84); ``forward`` casts to float and
   scales by 1/255 itself. It is built on ``device``; on the CPU its conv weights are stored
   channels-last, the layout oneDNN computes convolutions in (measured faster there; other devices
   keep torch's default layout).
@@ -181,14 +182,27 @@ class QNetwork(_QValues):
         return self.head(self.torso(obs.float()))
 
 
+def nature_features(frame_size: tuple[int, int] | list[int]) -> int:
+    """Flat feature size of the Nature torso for ``(height, width)`` frames: 3136 for 84x84."""
+    height, width = frame_size
+    for kernel, stride in ((8, 4), (4, 2), (3, 1)):
+        height, width = (height - kernel) // stride + 1, (width - kernel) // stride + 1
+    if height < 1 or width < 1:
+        raise ValueError(f"the Nature CNN needs frames of at least 36x36 pixels; got {frame_size[0]}x{frame_size[1]}")
+    return 64 * height * width
+
+
 class NatureCNN(_QValues):
-    """Nature-DQN convolutional Q-network for stacks of 84x84 uint8 frames."""
+    """Nature-DQN convolutional Q-network for stacks of uint8 frames, 84x84 unless ``frame_size`` says."""
 
     def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False, atoms: int = 1,
                  v_min: float = -10.0, v_max: float = 10.0, noisy: bool = False, sigma0: float = 0.5,
-                 device: str | torch.device = "cpu"):
+                 frame_size: tuple[int, int] | list[int] = (84, 84), device: str | torch.device = "cpu"):
         super().__init__()
+        features = nature_features(frame_size)
         self.config = {"kind": "nature_cnn", "n_actions": n_actions, "in_channels": in_channels, "dueling": dueling}
+        if tuple(frame_size) != (84, 84):  # only then: model files of 84x84 networks stay as they were
+            self.config["frame_size"] = [int(frame_size[0]), int(frame_size[1])]
         linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         self.torso = nn.Sequential(
             nn.Conv2d(in_channels, 32, kernel_size=8, stride=4),
@@ -201,9 +215,9 @@ class NatureCNN(_QValues):
         )
         # 84 -> 20 -> 9 -> 7 spatially, so the flat feature size is 64 * 7 * 7 = 3136.
         if dueling:
-            self.head: nn.Module = DuelingHead(3136, n_actions, hidden=512, atoms=atoms, linear=linear)
+            self.head: nn.Module = DuelingHead(features, n_actions, hidden=512, atoms=atoms, linear=linear)
         else:
-            self.head = nn.Sequential(linear(3136, 512), nn.ReLU(), linear(512, n_actions * atoms))
+            self.head = nn.Sequential(linear(features, 512), nn.ReLU(), linear(512, n_actions * atoms))
         self.to(device)
         if torch.device(device).type == "cpu":
             # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: a batch-32 fp32

@@ -119,6 +119,8 @@ RANGES: dict[str, Range] = {
     "v_max": Range(-1e6, 1e6),
     "noisy_sigma0": Range(0),
     "step_cost": UNIT,
+    "frame_skip": Range(1, 64),
+    "reward_scale": Range(0, above=True),
     # scripts/check_task.py
     "steps": Range(1),
     # scripts/render.py
@@ -157,6 +159,10 @@ def check_args(args: Any) -> None:
     if "hidden" in a:
         need(len(a["hidden"]) >= 1 and all(1 <= h <= 4096 for h in a["hidden"]),
              f"--hidden needs one or more layer sizes, each in [1, 4096], got {' '.join(map(str, a['hidden']))}")
+    if "screen_size" in a:
+        need(len(a["screen_size"]) == 2 and all(36 <= x <= 1024 for x in a["screen_size"]),
+             f"--screen-size needs a height and a width, each in [36, 1024] (the Nature CNN's smallest input is "
+             f"36x36), got {' '.join(map(str, a['screen_size']))}")
     if "v_min" in a and "v_max" in a:
         need(a["v_min"] < a["v_max"], f"--v-min {a['v_min']} must be below --v-max {a['v_max']}")
     if "n_step" in a and "buffer_size" in a:

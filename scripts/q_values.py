@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dqn_core.envs import wrapper_chain
 from dqn_core.errors import UsageError
 from dqn_core.experiment import env_for_model, load_model
 from dqn_core.run import parse_args, pick_device
@@ -51,6 +52,9 @@ def action_names(env, env_id: str, n: int) -> list[str]:
     meanings = getattr(env.unwrapped, "get_action_meanings", None)
     if meanings is not None:
         return [m.lower() for m in meanings()]
+    for layer in wrapper_chain(env):  # ViZDoom's ButtonActions names its button presses
+        if hasattr(layer, "meanings"):
+            return [m.lower() for m in layer.meanings]
     return NAMES.get(env_id, [f"action {i}" for i in range(n)])
 
 

@@ -23,7 +23,8 @@ ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-s
 CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep_dqn_cartpole", "per_dqn_cartpole",
            "rainbow_cartpole"]
 ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari", "rainbow_atari"]
-TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI}}
+VIZDOOM = ["dqn_vizdoom"]
+TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI + VIZDOOM}}
 
 
 def run(script: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:

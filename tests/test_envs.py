@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from dqn_core.atari import make_atari_env
 from dqn_core.envs import EpisodeStats, did_you_mean, gym_make, make_classic_env, start_new_game, wrapper_chain
 from dqn_core.errors import UsageError
+from dqn_core.vizdoom import make_vizdoom_env
 from tests.helpers import ROOT
 
 BUILDERS = {  # every env the library builds
@@ -24,6 +25,8 @@ BUILDERS = {  # every env the library builds
     "classic": lambda: make_classic_env("CartPole-v1"),
     "one-hot": lambda: make_classic_env("FrozenLake-v1"),
     "gridworld": lambda: make_classic_env("dqn/GridWorld-v0"),
+    "gridworld-image": lambda: make_atari_env("dqn/GridWorldImage-v0"),
+    "vizdoom": lambda: make_vizdoom_env("VizdoomBasic-v1", actions=["ATTACK", "MOVE_LEFT+ATTACK"]),
 }
 
 
@@ -67,12 +70,16 @@ def test_spec_rebuilds_the_same_chain_and_vector_envs(name):
     vector.close()
 
 
-def test_vector_files_never_load_the_atari_stack():
+@pytest.mark.parametrize(("script", "foreign"), [
+    ("algos/dqn_cartpole.py", ("ale_py", "cv2", "dqn_core.atari", "vizdoom", "dqn_core.vizdoom")),
+    ("algos/dqn_vizdoom.py", ("ale_py", "dqn_core.atari")),
+])
+def test_a_family_never_loads_another_familys_stack(script, foreign):
     code = ("import importlib.util, sys; sys.path.insert(0, 'algos');"
             "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.buffers, dqn_core.run;"
-            "spec = importlib.util.spec_from_file_location('m', 'algos/dqn_cartpole.py');"
+            f"spec = importlib.util.spec_from_file_location('m', {script!r});"
             "module = sys.modules['m'] = importlib.util.module_from_spec(spec); spec.loader.exec_module(module);"
-            "bad = [m for m in ('ale_py', 'cv2', 'dqn_core.atari') if m in sys.modules];"
+            f"bad = [m for m in {foreign!r} if m in sys.modules];"
             "print(bad); sys.exit(bool(bad))")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
