@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import imageio.v2 as imageio
 import numpy as np
 import pytest
 
@@ -10,7 +11,7 @@ from dqn_core.checkpoint import load_checkpoint
 from dqn_core.envs import wrapper_chain
 from dqn_core.errors import UsageError
 from dqn_core.vizdoom import ButtonActions, DoomScreen, list_vizdoom_env_ids, make_vizdoom_env
-from tests.helpers import ATARI_TINY, run_in_process
+from tests.helpers import ATARI_TINY, run, run_in_process
 
 
 def play(env, actions, seed=0, limit=2000):
@@ -128,3 +129,14 @@ def test_train_then_resume_both_ways(tmp_path, capsys, with_buffer):
     assert "eval over 1 episodes" in out
     model = load_checkpoint(tmp_path / "b" / "final_model.pt")
     assert model["step"] == 240 and model["args"]["frame_skip"] == 4
+    if with_buffer:  # the model plays its own scenario, with its own action set, into a GIF
+        run_in_process("scripts/render.py", "--model", str(tmp_path / "b" / "final_model.pt"),
+                       "--output", str(tmp_path / "doom.gif"), "--max-steps", "20")
+        frames = imageio.mimread(tmp_path / "doom.gif")
+        assert len(frames) >= 2 and frames[0].shape[0] * 4 == frames[0].shape[1] * 3  # the 4:3 game screen
+
+
+def test_frames_too_small_for_the_nature_cnn_are_one_line():
+    done = run("algos/dqn_vizdoom.py", "--screen-size", "30", "45")
+    assert done.returncode == 2 and done.stderr.strip().count("\n") == 0
+    assert "--screen-size needs a height and a width, each in [36, 1024]" in done.stderr
