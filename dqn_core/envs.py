@@ -9,6 +9,9 @@ of another family.
   reports one (``info["episode_frame_number"]``, as the ALE does), else the number of steps. A
   reset's info may carry ``"noop_reward"``: what the reset's own no-op steps scored, counted in.
   Families put it under their life-loss and reward-clipping wrappers, so those never touch it.
+  An env that reports more per episode puts numbers in its last step's ``info["episode_extras"]``
+  (Crafter: 1 or 0 per achievement); they join ``info["episode"]``, and ``dqn_core.experiment``
+  logs them for training episodes and averages them over evaluation episodes.
 - ``FrameStack(env, k=4)``: uint8 frames ``(H, W)`` become ``(k, H, W)``, oldest first; at reset
   the stack holds ``k`` copies of the first frame (repeated, never zero-padded: the frame replay
   buffer relies on it), and every call returns a new array. Every pixel family stacks with it.
@@ -94,7 +97,8 @@ class EpisodeStats(gym.Wrapper, RecordConstructorArgs):
         # Atari reports the emulator's frame count; other envs count steps.
         self.episode_frames = int(info.get("episode_frame_number", self.episode_frames + 1))
         if terminated or truncated:
-            info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames)}
+            info["episode"] = {"r": float(self.episode_return), "l": int(self.episode_frames),
+                               **{k: float(v) for k, v in info.get("episode_extras", {}).items()}}
         return obs, reward, terminated, truncated, info
 
 

@@ -8,6 +8,9 @@ game, counted in agent steps, so a policy stuck in a corner cannot hang the run;
 counts with what it scored so far, and the next one starts as a new game
 (``dqn_core.envs.start_new_game``). ``epsilon`` > 0 takes random actions with that probability.
 
+Episode extras (``info["episode"]`` beyond ``r`` and ``l``, see ``dqn_core.envs.EpisodeStats``) are
+kept per episode in ``EvalResult.extras``; ``mean_extras`` averages them.
+
 ``greedy_action(q_network, obs, device)`` is the argmax action for one observation.
 """
 
@@ -25,6 +28,13 @@ from dqn_core.envs import episode_stats, start_new_game
 class EvalResult(NamedTuple):
     returns: list[float]
     lengths: list[int]
+    extras: list[dict[str, float]] = []  # per episode: info["episode"] beyond "r" and "l" ({} for a capped game)
+
+    @property
+    def mean_extras(self) -> dict[str, float]:
+        """Each extra averaged over the episodes (a capped game counts as 0): success rates for 0/1 extras."""
+        keys = sorted({k for e in self.extras for k in e})
+        return {k: float(np.mean([e.get(k, 0.0) for e in self.extras])) for k in keys}
 
     @property
     def mean(self) -> float:
@@ -60,6 +70,7 @@ def evaluate(
     rng = np.random.default_rng(seed)
     returns: list[float] = []
     lengths: list[int] = []
+    extras: list[dict[str, float]] = []
     was_training = q_network.training
     q_network.eval()
     obs, _ = env.reset(seed=seed)
@@ -77,10 +88,12 @@ def evaluate(
         if "episode" in info:
             returns.append(info["episode"]["r"])
             lengths.append(info["episode"]["l"])
+            extras.append({k: v for k, v in info["episode"].items() if k not in ("r", "l")})
         else:  # capped: count what the game scored so far, then force a real restart
             returns.append(stats.episode_return)
             lengths.append(stats.episode_frames)
+            extras.append({})
             start_new_game(env)
         obs, _ = env.reset()
     q_network.train(was_training)
-    return EvalResult(returns, lengths)
+    return EvalResult(returns, lengths, extras)

@@ -30,6 +30,11 @@ Guarantees:
   seed, the same games each time), greedy unless ``eval_epsilon`` > 0. Each result is appended to
   ``<run>/eval.csv`` (step, mean_return, std_return, mean_length, episodes), to TensorBoard, and
   printed as a table row. When the mean improves, ``<run>/best_model/best_model.pt`` is rewritten.
+- Episode extras (numbers an env adds to ``info["episode"]``, see ``dqn_core.envs.EpisodeStats``):
+  each training episode's go to TensorBoard as ``episode/<key>`` and into running sums
+  (``training_extras()`` averages them over every training episode, across resumes); each
+  evaluation's means go to TensorBoard as ``eval/<key>`` and to ``<run>/eval_extras.csv``, with
+  what the optional ``summarize(means)`` computes from them (the Crafter score).
 - Every ``checkpoint_freq`` steps ``<run>/checkpoints/<algo>_<step>_steps.pt`` is written
   atomically. Every 100 steps the latest TD loss and mean Q are logged and checked: a non-finite
   one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run.
@@ -52,6 +57,7 @@ import math
 import random
 import re
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +131,13 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
                                    frame_skip=trained.get("frame_skip", 4),
                                    screen_size=network.get("frame_size", (84, 84)), actions=trained.get("actions"),
                                    render_mode=render_mode)
+        elif pixels and env_id.startswith("dqn/Crafter"):
+            from dqn_core.crafter import make_crafter_env
+
+            color = bool(saved.get("args", {}).get("color", False))
+            env = make_crafter_env(seed, env_id=env_id, frame_stack=network["in_channels"] // (3 if color else 1),
+                                   color=color,
+                                   length=saved.get("args", {}).get("episode_length", 10_000), render_mode=render_mode)
         elif pixels:
             from dqn_core.atari import make_atari_env  # only pixel models load the emulator
 
@@ -136,6 +149,8 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
     except UsageError as err:
         raise UsageError(f"{path} holds {describe(network)} and cannot play {env_id}: {err}") from None
     n_actions, obs_shape = int(env.action_space.n), tuple(env.observation_space.shape)
+    if pixels and len(obs_shape) == 4:  # stacked color frames (k, 3, H, W): the network reads 3k channels
+        obs_shape = (obs_shape[0] * obs_shape[1], *obs_shape[2:])
     expected = (network["in_channels"], *network.get("frame_size", (84, 84))) if pixels else (network["obs_dim"],)
     if network["n_actions"] != n_actions or obs_shape != expected:
         raise UsageError(f"{path} was trained for {network['n_actions']} actions and observations "
@@ -206,11 +221,16 @@ def _set_global_rng(saved: dict[str, Any], device: torch.device) -> None:
 
 
 class Experiment:
-    def __init__(self, args: Any, algo: str, parts: dict[str, Any], eval_env: gym.Env, device: torch.device):
+    def __init__(self, args: Any, algo: str, parts: dict[str, Any], eval_env: gym.Env, device: torch.device,
+                 summarize: Callable[[dict[str, float]], dict[str, float]] | None = None):
         missing = {"q_network", "buffer", "env"} - set(parts)
         if missing:
             raise TypeError(f"Experiment needs the parts {sorted(missing)} too")
         self.args, self.algo, self.parts, self.eval_env, self.device = args, algo, parts, eval_env, device
+        self.summarize = summarize
+        self.extras_total: dict[str, float] = {}  # sums of the episode extras over all training episodes
+        self.extras_episodes = 0
+        self.extras_history: list[dict[str, float]] = []  # one row per evaluation that had extras
         self.q_network: torch.nn.Module = parts["q_network"]
         self.resumed = self.buffer_restored = self.env_restored = False
         self.episodes = 0
@@ -289,6 +309,9 @@ class Experiment:
         self.eval_history = [dict(row) for row in run["eval_history"]]
         self.best_mean = float(run["best_mean"])
         self.obs = _numpy(run["obs"])
+        self.extras_total = dict(run.get("extras_total", {}))
+        self.extras_episodes = int(run.get("extras_episodes", 0))
+        self.extras_history = [dict(row) for row in run.get("extras_history", [])]
         self._rewrite_eval_csv()
         self.log = RunLogger(self.run_dir, self.args.total_timesteps, start_step=step, purge_step=step)
         buffer = self.parts["buffer"]
@@ -312,6 +335,17 @@ class Experiment:
         if "episode" in info:
             self.episodes += 1
             self.log.episode(step, info["episode"]["r"], info["episode"]["l"])
+            extras = {k: v for k, v in info["episode"].items() if k not in ("r", "l")}
+            if extras:
+                self.extras_episodes += 1
+                for key, value in extras.items():
+                    self.extras_total[key] = self.extras_total.get(key, 0.0) + value
+                    self.log.scalar(f"episode/{key}", value, step)
+
+    def training_extras(self) -> dict[str, float]:
+        """Each episode extra averaged over every training episode so far (Crafter: the paper's success rates)."""
+        return {k: v / self.extras_episodes for k, v in sorted(self.extras_total.items())} if self.extras_episodes \
+            else {}
 
     def log_train(self, loss: torch.Tensor, q_sa: torch.Tensor) -> None:
         """Keeps the latest update's loss and Q(s, a); ``after_step`` logs and checks them every 100 steps."""
@@ -361,6 +395,15 @@ class Experiment:
         self.log.scalar("eval/mean_return", result.mean, step)
         self.log.scalar("eval/std_return", result.std, step)
         self.log.scalar("eval/mean_length", result.mean_length, step)
+        extras = result.mean_extras
+        if extras:
+            if self.summarize is not None:
+                extras = {**self.summarize(extras), **extras}
+            row_extras = {"step": step, **extras}
+            self.extras_history.append(row_extras)
+            self._rewrite_extras_csv()
+            for key, value in extras.items():
+                self.log.scalar(f"eval/{key}", value, step)
         self.log.last_eval = result.mean
         if len(self.eval_history) == 1:
             self.log.message("| Training Steps | Mean Eval Return | Std Dev | Mean Episode Length |")
@@ -382,7 +425,8 @@ class Experiment:
             "parts": parts,
             "rng": _global_rng(self.device),
             "run": {"episodes": self.episodes, "eval_history": self.eval_history, "best_mean": self.best_mean,
-                    "obs": self.obs},
+                    "obs": self.obs, "extras_total": self.extras_total, "extras_episodes": self.extras_episodes,
+                    "extras_history": self.extras_history},
             "nonfinite": nonfinite,
         }
         suffix = "_nonfinite" if nonfinite else ""
@@ -409,6 +453,19 @@ class Experiment:
         (self.run_dir / "eval.csv").unlink(missing_ok=True)  # drop rows written after the checkpoint
         for row in self.eval_history:
             self._append_eval_csv(row)
+        self._rewrite_extras_csv()
+
+    def _rewrite_extras_csv(self) -> None:
+        """``eval_extras.csv``: per evaluation, the mean of each episode extra (and what ``summarize`` adds)."""
+        path = self.run_dir / "eval_extras.csv"
+        path.unlink(missing_ok=True)
+        if not self.extras_history:
+            return
+        columns = list(dict.fromkeys(k for row in self.extras_history for k in row))
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns, restval="")
+            writer.writeheader()
+            writer.writerows(self.extras_history)
 
     def _report_speed(self, step: int) -> None:
         now = time.time()

@@ -225,6 +225,8 @@ class NatureCNN(_QValues):
             self.to(memory_format=torch.channels_last)
 
     def _logits(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.dim() == 5:  # a stack of color frames (B, k, 3, H, W) is read as 3k channels
+            obs = obs.flatten(1, 2)
         return self.head(self.torso(obs.float() / 255.0))
 
 

@@ -121,6 +121,7 @@ RANGES: dict[str, Range] = {
     "step_cost": UNIT,
     "frame_skip": Range(1, 64),
     "reward_scale": Range(0, above=True),
+    "episode_length": Range(1),
     # scripts/check_task.py
     "steps": Range(1),
     # scripts/render.py

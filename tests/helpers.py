@@ -24,7 +24,8 @@ CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep
            "rainbow_cartpole"]
 ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari", "rainbow_atari"]
 VIZDOOM = ["dqn_vizdoom"]
-TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI + VIZDOOM}}
+CRAFTER = ["dqn_crafter"]
+TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI + VIZDOOM + CRAFTER}}
 
 
 def run(script: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:

@@ -12,6 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from dqn_core.atari import make_atari_env
+from dqn_core.crafter import make_crafter_env
 from dqn_core.envs import EpisodeStats, did_you_mean, gym_make, make_classic_env, start_new_game, wrapper_chain
 from dqn_core.errors import UsageError
 from dqn_core.vizdoom import make_vizdoom_env
@@ -27,6 +28,8 @@ BUILDERS = {  # every env the library builds
     "gridworld": lambda: make_classic_env("dqn/GridWorld-v0"),
     "gridworld-image": lambda: make_atari_env("dqn/GridWorldImage-v0"),
     "vizdoom": lambda: make_vizdoom_env("VizdoomBasic-v1", actions=["ATTACK", "MOVE_LEFT+ATTACK"]),
+    "crafter": lambda: make_crafter_env(0, length=50),
+    "crafter-color": lambda: make_crafter_env(0, color=True, frame_stack=2, length=50),
 }
 
 

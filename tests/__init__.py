@@ -1,0 +1,1 @@
+"""The specification: see the README, "Tests"."""

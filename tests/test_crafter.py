@@ -1,0 +1,88 @@
+"""Crafter on the real engine: the adapter's flags and shapes, the score formula by hand, a short run and resume."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.crafter import CrafterEnv, achievements, crafter_score, make_crafter_env, success_rates, summarize
+from tests.helpers import ATARI_TINY, run_in_process
+
+
+def test_shapes_gray_and_color():
+    env = make_crafter_env(0)
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.n == 17 and obs.shape == (4, 64, 64) and obs.dtype == np.uint8
+    assert all(np.array_equal(obs[0], obs[k]) for k in range(1, 4))  # the first frame repeated
+    color = make_crafter_env(0, color=True)
+    obs, _ = color.reset(seed=0)
+    assert obs.shape == (4, 3, 64, 64)
+    rgb = CrafterEnv(seed=0).reset(seed=0)[0]
+    assert np.array_equal(obs[0], rgb.transpose(2, 0, 1))  # channels first, values unchanged
+    assert len(achievements()) == 22
+
+
+def test_step_limit_truncates_and_death_terminates():
+    env = CrafterEnv(length=30)
+    env.reset(seed=1)
+    flags = [env.step(0)[2:4] for _ in range(30)]
+    assert flags[:-1] == [(False, False)] * 29 and flags[-1] == (False, True)  # the limit: truncated only
+    env = CrafterEnv()
+    env.reset(seed=1)
+    env._env._player.health = 0  # the engine's own death check then ends the episode on the next step
+    _, _, terminated, truncated, info = env.step(0)
+    assert (terminated, truncated) == (True, False)
+    assert set(info["episode_extras"]) == {f"achievement_{name}" for name in achievements()}
+
+
+def test_episode_extras_reach_info_episode_and_seeds_repeat_worlds():
+    env = make_crafter_env(0, frame_stack=1)
+    first, _ = env.reset(seed=7)
+    again, _ = make_crafter_env(0, frame_stack=1).reset(seed=7)
+    other, _ = env.reset(seed=8)
+    assert np.array_equal(first, again) and not np.array_equal(first, other)
+    env = make_crafter_env(0, frame_stack=1, length=20)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        *_, info = env.step(int(rng.integers(17)))
+    episode = info["episode"]
+    assert episode["l"] == 20 and all(episode[f"achievement_{n}"] in (0.0, 1.0) for n in achievements())
+
+
+def test_score_formula_by_hand():
+    assert crafter_score([0.0] * 22) == 0.0
+    assert crafter_score([100.0] * 22) == pytest.approx(100.0)
+    assert crafter_score([1.0, 3.0]) == pytest.approx(math.sqrt(2 * 4) - 1)  # exp((ln 2 + ln 4) / 2) - 1
+    assert crafter_score([100.0] + [0.0] * 21) == pytest.approx(101 ** (1 / 22) - 1)  # ~0.2335
+    with pytest.raises(ValueError, match="percentages"):
+        crafter_score([0.5, 120.0])
+    means = {"achievement_collect_wood": 0.5, "achievement_wake_up": 1.0, "other": 3.0}
+    assert success_rates(means) == {"collect_wood": 50.0, "wake_up": 100.0}
+    assert summarize(means) == {"crafter_score": pytest.approx(math.sqrt(51 * 101) - 1)}
+
+
+def test_short_run_reports_achievements_and_resumes(tmp_path, capsys):
+    run_in_process("algos/dqn_crafter.py", *ATARI_TINY, "--episode-length", "25", "--eval-max-steps", "100",
+                   "--device", "cpu", "--output-dir", str(tmp_path), "--run-name", "a")
+    out = capsys.readouterr().out
+    assert "Crafter score" in out and "training episodes:" in out
+    with (tmp_path / "a" / "eval_extras.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [120, 240]
+    assert "crafter_score" in rows[0] and len([k for k in rows[0] if k.startswith("achievement_")]) == 22
+    checkpoint = tmp_path / "a" / "checkpoints" / "dqn_crafter_120_steps.pt"
+    saved = load_checkpoint(checkpoint)
+    assert saved["parts"]["env"] is None and saved["parts"]["buffer"] is None
+    assert saved["run"]["extras_episodes"] >= 0 and "extras_history" in saved["run"]
+    save_checkpoint(tmp_path / "copy.pt", saved)
+    run_in_process("algos/dqn_crafter.py", "--resume", str(tmp_path / "copy.pt"), "--output-dir", str(tmp_path),
+                   "--run-name", "b")
+    out = capsys.readouterr().out
+    assert "the checkpoint holds no replay buffer" in out and "eval over 1 episodes" in out
+    with (tmp_path / "b" / "eval_extras.csv").open() as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == [120, 240]  # the row before the checkpoint kept
