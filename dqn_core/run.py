@@ -208,10 +208,15 @@ def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:
     return cls(**defaults)
 
 
+def install_one_line_errors() -> None:
+    """Our errors (``UsageError``, ...) print as one ``error:`` line with their exit code, not a traceback."""
+    sys.excepthook = _one_line_errors
+
+
 def parse_args(cls: type[T]) -> T:
     import tyro
 
-    sys.excepthook = _one_line_errors
+    install_one_line_errors()
     args = tyro.cli(cls, default=_resume_defaults(cls, sys.argv[1:]))
     check_args(args)
     return args

@@ -1,0 +1,91 @@
+"""scripts/sweep.py on a local Ray: a 2 x 2 grid that finishes and reports, failures, bad grids, kill and resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.helpers import ROOT, run
+
+TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
+        "--eval-freq", "300", "--eval-episodes", "2", "--checkpoint-freq", "300"]
+
+
+def sweep(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return run("scripts/sweep.py", *args, timeout=timeout)
+
+
+def test_a_grid_runs_every_combination_and_reports_failures(tmp_path):
+    done = sweep("algos/dqn_cartpole.py", "--seed", "1", "2", "--learning-rate", "1e-3", "-1", *TINY,
+                 "--output-dir", str(tmp_path), "--name", "g")
+    assert done.returncode == 1, done.stdout[-3000:] + done.stderr[-3000:]  # 1: some trial failed
+    folder = tmp_path / "g"
+    trials = json.loads((folder / "sweep.json").read_text())["trials"]
+    assert sorted(t["trial"] for t in trials) == ["seed=1__learning-rate=-1", "seed=1__learning-rate=1e-3",
+                                                  "seed=2__learning-rate=-1", "seed=2__learning-rate=1e-3"]
+    for seed in (1, 2):  # the good trials ran the file unchanged into the usual run layout
+        run_dir = folder / "runs" / f"seed={seed}__learning-rate=1e-3"
+        assert (run_dir / "final_model.pt").is_file()
+        assert [line.split(",")[0] for line in (run_dir / "eval.csv").read_text().splitlines()] == \
+            ["step", "300", "600"]
+        assert f"| seed={seed}__learning-rate=1e-3 | done | 600 |" in done.stdout
+    # the bad ones failed with their own error line, and did not stop the others
+    assert "| seed=1__learning-rate=-1 | failed: seed=1__learning-rate=-1 exited with code 2: error: " \
+           "--learning-rate must be > 0, got -1.0 |" in done.stdout
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--seed", "1", "2", "--learnin-rate", "1e-3"], "has no flag --learnin-rate; did you mean --learning-rate?"),
+    (["--env-id", "CartPol-v1", "Acrobot-v1"], "unknown env id 'CartPol-v1'; did you mean CartPole-v1?"),
+    (["--run-name", "x"], "--run-name is set by the sweep for each trial"),
+])
+def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
+    done = sweep("algos/dqn_cartpole.py", *args, "--output-dir", str(tmp_path), "--name", "bad", timeout=60)
+    assert done.returncode == 2 and done.stderr.strip() == f"error: {done.stderr.strip()[7:]}"
+    assert line in done.stderr and done.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "bad").exists()
+
+
+def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
+    longer = ["--total-timesteps", "4000", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
+              "--eval-freq", "2000", "--eval-episodes", "2", "--checkpoint-freq", "500"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    process = subprocess.Popen([sys.executable, "scripts/sweep.py", "algos/dqn_cartpole.py", "--seed", "1", "2",
+                                *longer, "--max-concurrent", "1", "--output-dir", str(tmp_path), "--name", "k"],
+                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               start_new_session=True)
+    checkpoints = tmp_path / "k" / "runs" / "seed=1" / "checkpoints"
+    deadline = time.time() + 180
+    while time.time() < deadline and len(list(checkpoints.glob("*_steps.pt"))) < 2:
+        time.sleep(0.5)
+    assert len(list(checkpoints.glob("*_steps.pt"))) >= 2, process.communicate(timeout=60)[0][-3000:]
+    os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the sweep and the trial it runs
+    process.communicate(timeout=120)
+    interrupted = not (tmp_path / "k" / "runs" / "seed=1" / "final_model.pt").exists()
+    assert interrupted, "the trial finished before the interrupt; make it longer"
+    done = sweep("--resume", str(tmp_path / "k"), timeout=300)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    log = (tmp_path / "k" / "logs" / "seed=1.log").read_text()
+    assert "--resume" in log and "resumed from" in log  # continued from its checkpoint, not from scratch
+    for seed in (1, 2):
+        assert (tmp_path / "k" / "runs" / f"seed={seed}" / "final_model.pt").is_file()
+        assert f"| seed={seed} | done | 4000 |" in done.stdout
+
+
+def test_resume_needs_a_sweep_folder(tmp_path):
+    done = sweep("--resume", str(tmp_path), timeout=60)
+    assert done.returncode == 2 and "is not a sweep folder" in done.stderr
+
+
+def test_sweep_folder_is_not_reused(tmp_path):
+    (tmp_path / "s").mkdir()
+    done = sweep("algos/dqn_cartpole.py", "--seed", "1", "--output-dir", str(tmp_path), "--name", "s", timeout=60)
+    assert done.returncode == 2 and "already exists" in done.stderr
+    assert Path(tmp_path / "s").is_dir()
