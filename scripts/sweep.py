@@ -23,7 +23,8 @@ and restarts each unfinished (or failed) trial from its run folder's latest chec
 exact continuation). On a cluster every machine needs this repository at the same path.
 
 Before any trial starts, an unknown flag or env id is one error line. At the end a table lists
-every trial's last evaluation (the exit code is 1 if any trial failed); ``scripts/aggregate.py`` turns the sweep folder into tables.
+every trial's last evaluation (the exit code is 1 if any trial failed); ``scripts/aggregate.py``
+turns the sweep folder into tables.
 """
 
 from __future__ import annotations
@@ -249,7 +250,10 @@ def report(results: Any, sweep_dir: Path) -> int:
 
 def main(words: list[str]) -> int:
     own, flags, script = split_flags(words)
-    from ray import tune
+    try:
+        from ray import tune
+    except ImportError:
+        raise UsageError('Ray Tune is not installed; install it with: pip install -e ".[sweep]"') from None
 
     if "--resume" in own:
         sweep_dir = Path(own["--resume"][0]).resolve()

@@ -39,6 +39,12 @@ def test_a_grid_runs_every_combination_and_reports_failures(tmp_path):
     # the bad ones failed with their own error line, and did not stop the others
     assert "| seed=1__learning-rate=-1 | failed: seed=1__learning-rate=-1 exited with code 2: error: " \
            "--learning-rate must be > 0, got -1.0 |" in done.stdout
+    # the sweep folder aggregates into one group of two seeds (the failed trials left no evaluation)
+    table = run("scripts/aggregate.py", str(folder), "--output", str(tmp_path / "agg" / "t"), timeout=120)
+    assert table.returncode == 0, table.stderr[-2000:]
+    rows = (tmp_path / "agg" / "t.md").read_text().splitlines()
+    assert len(rows) == 3 and rows[2].startswith("| CartPole-v1 | dqn_cartpole | 2 | 600 |")
+    assert (tmp_path / "agg" / "t_CartPole-v1.png").read_bytes()[:4] == b"\x89PNG"
 
 
 @pytest.mark.parametrize(("args", "line"), [
@@ -89,3 +95,20 @@ def test_sweep_folder_is_not_reused(tmp_path):
     done = sweep("algos/dqn_cartpole.py", "--seed", "1", "--output-dir", str(tmp_path), "--name", "s", timeout=60)
     assert done.returncode == 2 and "already exists" in done.stderr
     assert Path(tmp_path / "s").is_dir()
+
+
+def test_iqm_and_bootstrap_by_hand():
+    import numpy as np
+
+    from tests.helpers import ROOT as root
+
+    sys.path.insert(0, str(root / "scripts"))
+    from aggregate import bootstrap, iqm
+
+    assert iqm(np.array([4.0, 1.0, 3.0, 2.0])) == 2.5  # the middle two of four
+    assert iqm(np.array([1.0, 2.0, 3.0])) == 2.0  # three runs: nothing trimmed
+    assert iqm(np.array([100.0, 1, 2, 3, 4, 5, 6, -100])) == 3.5  # the extremes do not count
+    low, high = bootstrap(np.array([5.0, 5.0, 5.0]), np.mean, 200, np.random.default_rng(0))
+    assert low == high == 5.0
+    low, high = bootstrap(np.array([0.0, 10.0]), np.mean, 2000, np.random.default_rng(0))
+    assert low == 0.0 and high == 10.0  # both resamples of one value appear

@@ -1,0 +1,146 @@
+"""Tables and curves from many runs: a sweep folder, a benchmark's output folder, or any run folders.
+
+    python scripts/aggregate.py sweeps/<sweep name> --output results/ablation
+    python scripts/aggregate.py runs/ --output summary
+
+Every folder under the given paths that holds ``config.json`` and ``eval.csv`` is a run. Runs whose
+settings differ only in ``--seed`` (and in where they were written) form one group; a group is named
+by its training file and by the settings that differ between groups. For each (group, env) the
+final greedy evaluations of the runs give: their mean +- std, their interquartile mean (IQM: the
+mean of the middle 50 %, Agarwal et al. 2021) and a 95 % percentile-bootstrap confidence interval of
+the IQM (``--resamples`` resamples of the runs). Writes ``<output>.csv`` and ``<output>.md``, and
+``<output>_<env>.png``: each group's evaluation curve, the mean over runs with a 95 % bootstrap band.
+
+The IQM and its interval are computed here in numpy rather than with ``rliable``: for one task
+and a handful of runs, rliable's stratified bootstrap is this same resampling, and the tables then
+need no further package. With 3 runs the IQM equals the mean (nothing is trimmed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+from dqn_core.errors import UsageError
+from dqn_core.run import install_one_line_errors
+
+IGNORED = {"seed", "run_name", "output_dir", "resume", "device", "exp_name", "env_id"}
+
+
+@dataclass
+class Args:
+    paths: tyro.conf.Positional[list[str]]
+    """sweep folders, benchmark output folders or run folders"""
+    output: str = "aggregate"
+    """prefix of the files to write: <output>.csv, <output>.md, <output>_<env>.png"""
+    resamples: int = 2000
+    """bootstrap resamples for the confidence intervals, >= 100"""
+
+
+def find_runs(paths: list[str]) -> list[dict]:
+    runs = []
+    for path in paths:
+        for config in sorted(Path(path).expanduser().rglob("config.json")):
+            eval_csv = config.parent / "eval.csv"
+            if not eval_csv.is_file():
+                continue
+            with eval_csv.open() as f:
+                rows = [r for r in csv.DictReader(f) if r.get("mean_return")]
+            if rows:
+                runs.append({"folder": config.parent, "config": json.loads(config.read_text()),
+                             "steps": np.array([int(r["step"]) for r in rows]),
+                             "returns": np.array([float(r["mean_return"]) for r in rows])})
+    if not runs:
+        raise UsageError(f"no run folders (config.json and eval.csv) under {', '.join(paths)}")
+    return runs
+
+
+def iqm(values: np.ndarray) -> float:
+    x = np.sort(np.asarray(values, dtype=float))
+    cut = int(0.25 * len(x))
+    return float(x[cut:len(x) - cut].mean())
+
+
+def bootstrap(values: np.ndarray, statistic, resamples: int, rng: np.random.Generator) -> tuple[float, float]:
+    picks = rng.integers(len(values), size=(resamples, len(values)))
+    stats = np.array([statistic(values[p]) for p in picks])
+    low, high = np.percentile(stats, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    """(label, env id) -> runs: the runs of one file on one env, split by the settings that differ among them."""
+    buckets: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for run in runs:
+        buckets[(run["config"].get("exp_name", "?"), run["config"].get("env_id", "?"))].append(run)
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for (name, env_id), members in buckets.items():
+        settings = [{k: json.dumps(v) for k, v in r["config"].items() if k not in IGNORED} for r in members]
+        differing = sorted({k for s in settings for k in s if len({t.get(k) for t in settings}) > 1})
+        for run, setting in zip(members, settings, strict=True):
+            label = " ".join([name] + [f"{k}={setting.get(k)}" for k in differing])
+            groups[(label, env_id)].append(run)
+    return groups
+
+
+if __name__ == "__main__":
+    install_one_line_errors()
+    args = tyro.cli(Args)
+    if args.resamples < 100:
+        raise UsageError(f"--resamples must be >= 100, got {args.resamples}")
+    rng = np.random.default_rng(0)
+    groups = group_runs(find_runs(args.paths))
+    rows = []
+    for (label, env_id), members in sorted(groups.items(), key=lambda item: (item[0][1], item[0][0])):
+        finals = np.array([m["returns"][-1] for m in members])
+        low, high = bootstrap(finals, iqm, args.resamples, rng)
+        rows.append({"env_id": env_id, "group": label, "runs": len(finals),
+                     "final_step": int(max(m["steps"][-1] for m in members)), "mean": float(finals.mean()),
+                     "std": float(finals.std()), "iqm": iqm(finals), "iqm_ci_low": low, "iqm_ci_high": high})
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.with_suffix(".csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| env | group | runs | steps | mean +- std | IQM [95 % CI] |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['env_id']} | {r['group']} | {r['runs']} | {r['final_step']} | {r['mean']:.2f} +- {r['std']:.2f} "
+              f"| {r['iqm']:.2f} [{r['iqm_ci_low']:.2f}, {r['iqm_ci_high']:.2f}] |" for r in rows]
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise UsageError('the curves need matplotlib; install it with: pip install -e ".[plot]"') from None
+    for env_id in sorted({env for _, env in groups}):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for (label, env), members in sorted(groups.items()):
+            if env != env_id:
+                continue
+            steps = members[0]["steps"]
+            same = [m["returns"] for m in members if np.array_equal(m["steps"], steps)]
+            values = np.array(same)
+            mean = values.mean(0)
+            band = np.array([bootstrap(values[:, i], np.mean, 500, rng) for i in range(values.shape[1])])
+            ax.plot(steps, mean, label=f"{label} ({len(values)} runs)")
+            ax.fill_between(steps, band[:, 0], band[:, 1], alpha=0.2)
+        ax.set_title(env_id)
+        ax.set_xlabel("steps")
+        ax.set_ylabel("greedy eval return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        image = out.parent / f"{out.name}_{env_id.replace('/', '-')}.png"
+        fig.savefig(image, dpi=110)
+        plt.close(fig)
+        print(f"wrote {image}")
+    print(f"wrote {out.with_suffix('.csv')} and {out.with_suffix('.md')}")
