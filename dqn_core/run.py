@@ -198,7 +198,7 @@ def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:
     if path is None:
         return None
     saved = load_checkpoint(path)  # memory-mapped: reading the args does not load a saved buffer
-    if "args" not in saved:
+    if "args" not in saved or "format" in saved and "parts" not in saved:  # model files keep args, not parts
         raise CheckpointError(f"{path} is a model file, not a training checkpoint; resume from <run>/checkpoints/")
     names = {f.name for f in dataclasses.fields(cls)}
     defaults = {k: v for k, v in saved["args"].items() if k in names}

@@ -60,8 +60,9 @@ def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
 
 
 def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
-    longer = ["--total-timesteps", "4000", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
-              "--eval-freq", "2000", "--eval-episodes", "2", "--checkpoint-freq", "500"]
+    # long enough that the trial is still running when Ctrl-C reaches the sweep (Tune stops it a while later)
+    longer = ["--total-timesteps", "30000", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
+              "--eval-freq", "30000", "--eval-episodes", "2", "--checkpoint-freq", "500"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     process = subprocess.Popen([sys.executable, "scripts/sweep.py", "algos/dqn_cartpole.py", "--seed", "1", "2",
                                 *longer, "--max-concurrent", "1", "--output-dir", str(tmp_path), "--name", "k"],
@@ -82,7 +83,7 @@ def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
     assert "--resume" in log and "resumed from" in log  # continued from its checkpoint, not from scratch
     for seed in (1, 2):
         assert (tmp_path / "k" / "runs" / f"seed={seed}" / "final_model.pt").is_file()
-        assert f"| seed={seed} | done | 4000 |" in done.stdout
+        assert f"| seed={seed} | done | 30000 |" in done.stdout
 
 
 def test_resume_needs_a_sweep_folder(tmp_path):
