@@ -60,7 +60,6 @@ def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
 
 
 def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
-    # long enough that the trial is still running when Ctrl-C reaches the sweep (Tune stops it a while later)
     longer = ["--total-timesteps", "30000", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
               "--eval-freq", "30000", "--eval-episodes", "2", "--checkpoint-freq", "500"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -73,10 +72,11 @@ def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
     while time.time() < deadline and len(list(checkpoints.glob("*_steps.pt"))) < 2:
         time.sleep(0.5)
     assert len(list(checkpoints.glob("*_steps.pt"))) >= 2, process.communicate(timeout=60)[0][-3000:]
-    os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the sweep and the trial it runs
+    os.killpg(process.pid, signal.SIGINT)  # Ctrl-C on the sweep...
+    # ...and its trial's training process dies at once, as in a crash (only it has the runs folder in its command)
+    subprocess.run(["pkill", "-KILL", "-f", str(tmp_path / "k" / "runs")], check=False)
     process.communicate(timeout=120)
-    interrupted = not (tmp_path / "k" / "runs" / "seed=1" / "final_model.pt").exists()
-    assert interrupted, "the trial finished before the interrupt; make it longer"
+    assert not (tmp_path / "k" / "runs" / "seed=1" / "final_model.pt").exists()
     done = sweep("--resume", str(tmp_path / "k"), timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     log = (tmp_path / "k" / "logs" / "seed=1.log").read_text()
