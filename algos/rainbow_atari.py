@@ -173,7 +173,7 @@ if __name__ == "__main__":
                 optimizer.step()
                 q_network.reset_noise()  # fresh noise for the next steps of acting and the next update
                 target_network.reset_noise()
-                run.log_train(loss, (log_probs.exp() * q_network.support).sum(dim=1))
+                run.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1))
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:

@@ -20,7 +20,7 @@ of another family.
   ends learning episodes at life losses. Such a wrapper has a public ``new_game()`` method that
   promises this (``dqn_core.atari.EpisodicLifeEnv`` does); other layers are left alone.
 - ``gym_make(env_id, hint="", **kwargs)``: ``gym.make`` whose failures are one line: an unknown id
-  names close matches; a missing optional dependency names the extra to install.
+  names close matches (``unknown_env_id``); a missing optional dependency names the extra to install.
 - ``did_you_mean(name, known, key=None)``: the closest known name, for those lines.
 - ``check_discrete(env, env_id)`` / ``check_vector_obs(env, env_id)``: ``UsageError`` unless the
   actions are ``Discrete`` / the observation is a flat ``Box`` vector.
@@ -186,9 +186,14 @@ def gym_make(env_id: str, hint: str = "", **kwargs: Any) -> gym.Env:
     except gym.error.Error:
         if env_id in gym.registry:
             raise
-        close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
-        suggestion = f"; did you mean {', '.join(close)}?" if close else ""
-        raise UsageError(f"unknown env id {env_id!r}{suggestion}{hint}") from None
+        raise unknown_env_id(env_id, hint) from None
+
+
+def unknown_env_id(env_id: str, hint: str = "") -> UsageError:
+    """The one-line error for an id gymnasium does not know, with the registered ids closest to it."""
+    close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
+    suggestion = f"; did you mean {', '.join(close)}?" if close else ""
+    return UsageError(f"unknown env id {env_id!r}{suggestion}{hint}")
 
 
 def check_discrete(env: gym.Env, env_id: str) -> None:

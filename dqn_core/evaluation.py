@@ -28,7 +28,7 @@ from dqn_core.envs import episode_stats, start_new_game
 class EvalResult(NamedTuple):
     returns: list[float]
     lengths: list[int]
-    extras: list[dict[str, float]] = []  # per episode: info["episode"] beyond "r" and "l" ({} for a capped game)
+    extras: list[dict[str, float]] | tuple = ()  # per episode: info["episode"] beyond "r" and "l" ({} if capped)
 
     @property
     def mean_extras(self) -> dict[str, float]:

@@ -45,7 +45,7 @@ Guarantees:
   refused in one line unless ``--run-name`` names a new folder. A fresh run never writes into a
   folder that already holds a run.
 - Model files (``best_model.pt``, ``final_model.pt``) hold ``{"format", "q_network", "network",
-  "env_id", "algo", "step"}``; ``load_model`` rebuilds the network from them (or from a checkpoint),
+  "env_id", "algo", "step", "args"}``; ``load_model`` rebuilds the network from them (or from a checkpoint),
   and ``env_for_model`` builds the env it plays, checked against the network's input and actions.
 """
 
@@ -122,26 +122,24 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
     network = saved["network"]
     env_id = env_id or saved["env_id"]
     pixels = network["kind"] == "nature_cnn"
+    trained = saved.get("args", {})  # the settings the model was trained with (older model files have none)
+    stack = trained.get("frame_stack", network.get("in_channels"))
     try:
         if pixels and env_id.startswith("Vizdoom"):
             from dqn_core.vizdoom import make_vizdoom_env
 
-            trained = saved.get("args", {})  # the env settings the model was trained with
-            env = make_vizdoom_env(env_id, seed=seed, frame_stack=network["in_channels"],
-                                   frame_skip=trained.get("frame_skip", 4),
+            env = make_vizdoom_env(env_id, seed=seed, frame_stack=stack, frame_skip=trained.get("frame_skip", 4),
                                    screen_size=network.get("frame_size", (84, 84)), actions=trained.get("actions"),
                                    render_mode=render_mode)
         elif pixels and env_id.startswith("dqn/Crafter"):
             from dqn_core.crafter import make_crafter_env
 
-            color = bool(saved.get("args", {}).get("color", False))
-            env = make_crafter_env(seed, env_id=env_id, frame_stack=network["in_channels"] // (3 if color else 1),
-                                   color=color,
-                                   length=saved.get("args", {}).get("episode_length", 10_000), render_mode=render_mode)
+            env = make_crafter_env(seed, env_id=env_id, frame_stack=stack, color=trained.get("color", False),
+                                   length=trained.get("episode_length", 10_000), render_mode=render_mode)
         elif pixels:
             from dqn_core.atari import make_atari_env  # only pixel models load the emulator
 
-            env = make_atari_env(env_id, seed=seed, frame_stack=network["in_channels"], render_mode=render_mode)
+            env = make_atari_env(env_id, seed=seed, frame_stack=stack, render_mode=render_mode)
         else:
             from dqn_core.envs import make_classic_env
 

@@ -116,11 +116,12 @@ class DoomScreen(gym.ObservationWrapper, RecordConstructorArgs):
 
     def observation(self, observation: dict) -> np.ndarray:
         if self.env.unwrapped.state is None:  # the final step: ViZDoom has no screen, only zeros
-            return self.last.copy()
+            return self.last
         screen = observation["screen"]
         gray = screen[..., 0] if screen.shape[-1] == 1 else cv2.cvtColor(screen, cv2.COLOR_RGB2GRAY)
+        # a new array each step, never written to afterwards: returning it (again at the end) is safe
         self.last = cv2.resize(gray, (self.size[1], self.size[0]), interpolation=cv2.INTER_AREA)
-        return self.last.copy()
+        return self.last
 
 
 def make_vizdoom_env(

@@ -47,7 +47,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from dqn_core.envs import did_you_mean  # noqa: E402
+from dqn_core.envs import did_you_mean, unknown_env_id  # noqa: E402
 from dqn_core.errors import UsageError  # noqa: E402
 from dqn_core.run import install_one_line_errors  # noqa: E402
 
@@ -107,8 +107,7 @@ def check_flags(script: Path, flags: dict[str, list[str]]) -> None:
             close = did_you_mean(name, list(known))
             hint = f"; did you mean {close}?" if close else ""
             raise UsageError(f"{script.name} has no flag {name}{hint}")
-    env_field = known.get("--env-id")
-    for env_id in flags.get("--env-id", []) if env_field is not None else []:
+    for env_id in flags.get("--env-id", []):  # a known flag by now
         check_env_id(env_id)
 
 
@@ -125,14 +124,12 @@ def check_env_id(env_id: str) -> None:
         from dqn_core.vizdoom import list_vizdoom_env_ids
 
         list_vizdoom_env_ids()
-    if env_id not in gym.registry and not env_id.startswith("tests."):
-        close = did_you_mean(env_id, list(gym.registry))
-        hint = f"; did you mean {close}?" if close else ""
-        raise UsageError(f"unknown env id {env_id!r}{hint}")
+    if env_id not in gym.registry and ":" not in env_id:  # "module:Id" registers itself when gym.make imports it
+        raise unknown_env_id(env_id)
 
 
-def grid(flags: dict[str, list[str]]) -> list[dict[str, list[str]]]:
-    """Every combination of the axes, each a {flag: [words]} for one trial."""
+def grid(flags: dict[str, list[str]]) -> tuple[list[dict[str, list[str]]], list[str]]:
+    """Every combination of the axes, each a {flag: [words]} for one trial, and the axes' flags."""
     fixed = {k: v for k, v in flags.items() if len(v) <= 1}
     axes = {k: v for k, v in flags.items() if len(v) > 1}
     combos = itertools.product(*axes.values()) if axes else [()]

@@ -49,7 +49,7 @@ def test_a_grid_runs_every_combination_and_reports_failures(tmp_path):
 
 @pytest.mark.parametrize(("args", "line"), [
     (["--seed", "1", "2", "--learnin-rate", "1e-3"], "has no flag --learnin-rate; did you mean --learning-rate?"),
-    (["--env-id", "CartPol-v1", "Acrobot-v1"], "unknown env id 'CartPol-v1'; did you mean CartPole-v1?"),
+    (["--env-id", "CartPol-v1", "Acrobot-v1"], "unknown env id 'CartPol-v1'; did you mean CartPole-v1, "),
     (["--run-name", "x"], "--run-name is set by the sweep for each trial"),
 ])
 def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
