@@ -20,6 +20,8 @@ diamonds) and 22 achievements; it is our runnable stand-in for MineRL and MineDo
   achievements' success rates ``s_i`` in percent: 0 when nothing is ever unlocked, 100 when all
   are unlocked in every episode. ``summarize(means)`` turns the mean 0/1 extras of some episodes
   into ``{"crafter_score": ...}`` (for ``Experiment(summarize=...)``).
+- ``model_env(env_id, trained, network, seed, render_mode)``: the env a trained model plays, from
+  the args it was trained with (``dqn_core.experiment.env_for_model``).
 
 ``crafter`` is the optional extra ``.[crafter]``; without it, ``CrafterEnv`` is one error line that
 names it. The world lives outside plain attributes, so a resumed run starts a new episode.
@@ -142,3 +144,10 @@ def success_rates(means: dict[str, Any]) -> dict[str, float]:
 def summarize(means: dict[str, float]) -> dict[str, float]:
     rates = success_rates(means)
     return {"crafter_score": crafter_score(rates)} if rates else {}
+
+
+def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
+              render_mode: str | None = None) -> gym.Env:
+    """The env a model plays, from the args it was trained with (``dqn_core.experiment.env_for_model``)."""
+    return make_crafter_env(seed, env_id=env_id, frame_stack=trained["frame_stack"], color=trained.get("color", False),
+                            length=trained.get("episode_length", 10_000), render_mode=render_mode)

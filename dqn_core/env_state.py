@@ -6,14 +6,16 @@ state)`` puts them back into an env built the same way. Captured:
 - every wrapper's plain attributes (numbers, bools, strings, None, numpy arrays): the frame stack,
   life counter, episode return, time-limit step count, ... of this project's and gymnasium's wrappers;
 - the base env's random generator (``np_random``: no-op counts, CartPole's reset noise);
-- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for other envs, the base
-  env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
+- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for a base env with
+  ``capture_state()`` / ``restore_state(state)`` methods (any family can add them: Pokemon Red's
+  PyBoy env does), what they return; for other envs, the base env's plain attributes
+  (CartPole's, Acrobot's, MountainCar's ``state``).
 
 ``state_fits(env, state)`` is False for a state saved from a differently wrapped env (an older
 version of the wrappers, say): ``restore_env_state`` raises ``ValueError`` for it.
 
-``restorable(env)`` is True only for those two families: other envs (Box2D's LunarLander keeps its
-physics outside Python attributes) are not captured, and a resumed run starts a new episode.
+``restorable(env)`` is True only for those: other envs (Box2D's LunarLander keeps its physics
+outside Python attributes) are not captured, and a resumed run starts a new episode.
 """
 
 from __future__ import annotations
@@ -55,9 +57,10 @@ def _set_attributes(obj: Any, state: dict[str, Any]) -> None:
 
 
 def restorable(env: gym.Env) -> bool:
-    """True for Atari and gymnasium's classic-control envs, whose whole state we can capture."""
+    """True for Atari, gymnasium's classic-control envs and envs that capture themselves."""
     base = env.unwrapped
-    return hasattr(base, "ale") or type(base).__module__.startswith("gymnasium.envs.classic_control")
+    return (hasattr(base, "ale") or hasattr(base, "capture_state")
+            or type(base).__module__.startswith("gymnasium.envs.classic_control"))
 
 
 def state_fits(env: gym.Env, state: dict[str, Any]) -> bool:
@@ -75,6 +78,8 @@ def env_state(env: gym.Env) -> dict[str, Any]:
     if hasattr(base, "ale"):
         emulator = base.ale.cloneState(include_rng=True).serialize()
         state["ale"] = np.frombuffer(emulator, dtype=np.uint8).copy()
+    elif hasattr(base, "capture_state"):
+        state["captured"] = base.capture_state()
     else:
         state["base"] = _plain_attributes(base)
     return state
@@ -91,5 +96,7 @@ def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
         import ale_py
 
         base.ale.restoreState(ale_py.ALEState(np.asarray(state["ale"], dtype=np.uint8).tobytes()))
+    elif "captured" in state:
+        base.restore_state(state["captured"])
     else:
         _set_attributes(base, state["base"])

@@ -34,7 +34,8 @@ Guarantees:
   each training episode's go to TensorBoard as ``episode/<key>`` and into running sums
   (``training_extras()`` averages them over every training episode, across resumes); each
   evaluation's means go to TensorBoard as ``eval/<key>`` and to ``<run>/eval_extras.csv``, with
-  what the optional ``summarize(means)`` computes from them (the Crafter score).
+  what the optional ``summarize(means)`` computes from them (the Crafter score). After each
+  evaluation the optional ``after_eval(step, run_dir)`` runs (Pokemon Red draws its exploration maps).
 - Every ``checkpoint_freq`` steps ``<run>/checkpoints/<algo>_<step>_steps.pt`` is written
   atomically. Every 100 steps the latest TD loss and mean Q are logged and checked: a non-finite
   one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run.
@@ -116,30 +117,30 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[to
     return q_network.eval(), saved
 
 
+# env-id prefix -> the module of a pixel family other than Atari; its ``model_env(env_id, trained, network,
+# seed, render_mode)`` builds the env a model plays from the args it was trained with
+PIXEL_FAMILIES = {"Vizdoom": "dqn_core.vizdoom", "dqn/Crafter": "dqn_core.crafter",
+                  "dqn/PokemonRed": "dqn_core.pokemon"}
+
+
 def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = None, seed: int | None = None,
                   render_mode: str | None = None) -> gym.Env:
     """The env a model file plays: its own env id (or ``env_id``), built the way its network expects."""
+    import importlib
+
     network = saved["network"]
     env_id = env_id or saved["env_id"]
     pixels = network["kind"] == "nature_cnn"
-    trained = saved.get("args", {})  # the settings the model was trained with (older model files have none)
-    stack = trained.get("frame_stack", network.get("in_channels"))
+    trained = dict(saved.get("args", {}))  # the settings the model was trained with (older model files have none)
+    trained.setdefault("frame_stack", network.get("in_channels"))
+    family = next((module for prefix, module in PIXEL_FAMILIES.items() if env_id.startswith(prefix)), None)
     try:
-        if pixels and env_id.startswith("Vizdoom"):
-            from dqn_core.vizdoom import make_vizdoom_env
-
-            env = make_vizdoom_env(env_id, seed=seed, frame_stack=stack, frame_skip=trained.get("frame_skip", 4),
-                                   screen_size=network.get("frame_size", (84, 84)), actions=trained.get("actions"),
-                                   render_mode=render_mode)
-        elif pixels and env_id.startswith("dqn/Crafter"):
-            from dqn_core.crafter import make_crafter_env
-
-            env = make_crafter_env(seed, env_id=env_id, frame_stack=stack, color=trained.get("color", False),
-                                   length=trained.get("episode_length", 10_000), render_mode=render_mode)
+        if pixels and family:
+            env = importlib.import_module(family).model_env(env_id, trained, network, seed, render_mode)
         elif pixels:
             from dqn_core.atari import make_atari_env  # only pixel models load the emulator
 
-            env = make_atari_env(env_id, seed=seed, frame_stack=stack, render_mode=render_mode)
+            env = make_atari_env(env_id, seed=seed, frame_stack=trained["frame_stack"], render_mode=render_mode)
         else:
             from dqn_core.envs import make_classic_env
 
@@ -220,12 +221,14 @@ def _set_global_rng(saved: dict[str, Any], device: torch.device) -> None:
 
 class Experiment:
     def __init__(self, args: Any, algo: str, parts: dict[str, Any], eval_env: gym.Env, device: torch.device,
-                 summarize: Callable[[dict[str, float]], dict[str, float]] | None = None):
+                 summarize: Callable[[dict[str, float]], dict[str, float]] | None = None,
+                 after_eval: Callable[[int, Path], None] | None = None):
         missing = {"q_network", "buffer", "env"} - set(parts)
         if missing:
             raise TypeError(f"Experiment needs the parts {sorted(missing)} too")
         self.args, self.algo, self.parts, self.eval_env, self.device = args, algo, parts, eval_env, device
         self.summarize = summarize
+        self.after_eval = after_eval
         self.extras_total: dict[str, float] = {}  # sums of the episode extras over all training episodes
         self.extras_episodes = 0
         self.extras_history: list[dict[str, float]] = []  # one row per evaluation that had extras
@@ -409,6 +412,8 @@ class Experiment:
         if result.mean > self.best_mean:
             self.best_mean = result.mean
             self._save_or_warn(self.run_dir / "best_model" / "best_model.pt", self._model_payload(step))
+        if self.after_eval is not None:
+            self.after_eval(step, self.run_dir)
 
     def _model_payload(self, step: int) -> dict[str, Any]:
         return {"format": FORMAT, "q_network": self.q_network.state_dict(), "network": self.q_network.config,

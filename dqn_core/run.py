@@ -122,6 +122,18 @@ RANGES: dict[str, Range] = {
     "frame_skip": Range(1, 64),
     "reward_scale": Range(0, above=True),
     "episode_length": Range(1),
+    "hold_frames": Range(1),
+    "action_frames": Range(1, 600),
+    "max_episode_steps": Range(1),
+    "start_jitter": Range(0),
+    "reward_position": Range(0),
+    "reward_map": Range(0),
+    "reward_event": Range(0),
+    "reward_badge": Range(0),
+    "penalty_revisit": Range(0),
+    "revisit_limit": Range(1),
+    "penalty_stuck": Range(0),
+    "stuck_steps": Range(1),
     # scripts/check_task.py
     "steps": Range(1),
     # scripts/render.py
@@ -154,6 +166,9 @@ def check_args(args: Any) -> None:
         if valid is None:
             raise UsageError(f"{flag(field.name)} has no stated range in dqn_core.run.RANGES; add one")
         need(a[field.name] in valid, f"{flag(field.name)} must be {valid.text}, got {a[field.name]}")
+    if "hold_frames" in a and "action_frames" in a:
+        need(a["hold_frames"] <= a["action_frames"], f"--hold-frames {a['hold_frames']} is longer than the step, "
+             f"--action-frames {a['action_frames']}; hold a button for at most the frames of one step")
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")

@@ -27,6 +27,9 @@ What each layer guarantees:
 - ``EpisodeStats`` and ``FrameStack`` from ``dqn_core.envs``, as for Atari: the raw return and the
   length of every episode in ``info["episode"]``; ``k`` frames, the first repeated at reset.
 
+``model_env(env_id, trained, network, seed, render_mode)`` builds the env a trained model plays,
+from the args it was trained with (``dqn_core.experiment.env_for_model``).
+
 The engine's state cannot be captured (``dqn_core.env_state.restorable`` is False), so a resumed
 run starts a new episode. ``vizdoom`` is the optional extra ``.[vizdoom]``; without it,
 ``make_vizdoom_env`` is one error line that names it.
@@ -156,3 +159,11 @@ def make_vizdoom_env(
         env = FrameStack(env, k=frame_stack)
     seed_spaces(env, seed)
     return env
+
+
+def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
+              render_mode: str | None = None) -> gym.Env:
+    """The env a model plays, from the args it was trained with (``dqn_core.experiment.env_for_model``)."""
+    return make_vizdoom_env(env_id, seed=seed, frame_stack=trained["frame_stack"],
+                            frame_skip=trained.get("frame_skip", 4), screen_size=network.get("frame_size", (84, 84)),
+                            actions=trained.get("actions"), render_mode=render_mode)

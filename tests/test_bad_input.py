@@ -50,7 +50,8 @@ from dqn_core.errors import CheckpointError, UsageError
 from dqn_core.run import RANGES, flag, numeric_fields, parse_args
 from tests.helpers import ATARI, CLASSIC, ROOT, run, run_in_process
 
-SCRIPTS_WITH_ARGS = sorted([f"algos/{p.name}" for p in (ROOT / "algos").glob("*.py")] + ["scripts/render.py"])
+ALIASES = {"algos/dqn_pokemon_red_pyboy.py"}  # runs dqn_pokemon_red.py itself (tests/test_pokemon.py)
+SCRIPTS_WITH_ARGS = sorted({f"algos/{p.name}" for p in (ROOT / "algos").glob("*.py")} - ALIASES | {"scripts/render.py"})
 REQUIRED = {"scripts/render.py": ["--model", "m.pt"]}  # flags a script cannot parse without
 TOY_ENV = "tests.fake_envs:MultiDiscreteToy-v0"  # gym.make imports tests/fake_envs.py, which registers it
 WORKERS = 2  # subprocesses at once: the suite may share a busy machine
