@@ -10,10 +10,15 @@ keeps a player on a 20 x 18 grid of maps in the same WRAM bytes Pokemon Red uses
 - Reaching map 1 sets event flag 0 (bit 0 of 0xD747); reaching map 2 sets badge 0 (bit 0 of 0xD356).
 - The screen is white with an 8x8 black sprite on the player's tile, so position is visible.
 
-``rom_with(title=..., checksum_ok=...)`` gives broken variants for the error tests.
+``rom_with(title=..., checksum_ok=...)`` gives broken variants for the error tests;
+``write_test_game(folder)`` writes the ROM and a save state taken once the program has set the
+player up (past the boot screen), and returns both paths.
 """
 
 from __future__ import annotations
+
+import io
+from pathlib import Path
 
 X, Y, MAP, BADGES, EVENTS = 0xD362, 0xD361, 0xD35E, 0xD356, 0xD747
 WIDTH, HEIGHT = 20, 18
@@ -124,3 +129,17 @@ def rom_with(title: str = "POKEMON RED", checksum_ok: bool = True) -> bytes:
 
 def build_test_rom() -> bytes:
     return rom_with()
+
+
+def write_test_game(folder: str | Path) -> tuple[Path, Path]:
+    from pyboy import PyBoy
+
+    folder = Path(folder)
+    rom, state = folder / "red.gb", folder / "start.state"
+    rom.write_bytes(build_test_rom())
+    pyboy = PyBoy(io.BytesIO(build_test_rom()), window="null", sound_emulated=False, ram_file=io.BytesIO())
+    pyboy.tick(200, True)
+    with state.open("wb") as f:
+        pyboy.save_state(f)
+    pyboy.stop(save=False)
+    return rom, state

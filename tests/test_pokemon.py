@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import builtins
 import csv
-import io
 
 import imageio.v2 as imageio
 import numpy as np
@@ -18,7 +17,7 @@ from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state
 from dqn_core.errors import UsageError
 from dqn_core.pokemon import BUTTONS, RED_SHA1, check_rom, exploration_map, make_pokemon_env
-from tests.gameboy_rom import START_X, START_Y, WIDTH, build_test_rom, rom_with
+from tests.gameboy_rom import START_X, START_Y, WIDTH, build_test_rom, rom_with, write_test_game
 from tests.helpers import run, run_in_process
 
 FAST = {"hold_frames": 2, "action_frames": 4}  # the test ROM moves on a new press: a short step is enough
@@ -27,19 +26,8 @@ DOWN, LEFT, RIGHT, UP, A, B = range(6)
 
 @pytest.fixture(scope="module")
 def game(tmp_path_factory):
-    """The test ROM and a save state taken once its program has set the player up (past the boot screen)."""
-    from pyboy import PyBoy
-
-    folder = tmp_path_factory.mktemp("game")
-    rom = folder / "red.gb"
-    rom.write_bytes(build_test_rom())
-    pyboy = PyBoy(io.BytesIO(build_test_rom()), window="null", sound_emulated=False, ram_file=io.BytesIO())
-    pyboy.tick(200, True)
-    state = folder / "start.state"
-    with state.open("wb") as f:
-        pyboy.save_state(f)
-    pyboy.stop(save=False)
-    return rom, state
+    """The test ROM and a save state past its boot screen."""
+    return write_test_game(tmp_path_factory.mktemp("game"))
 
 
 def make(game, **kwargs):
