@@ -6,10 +6,10 @@ state)`` puts them back into an env built the same way. Captured:
 - every wrapper's plain attributes (numbers, bools, strings, None, numpy arrays): the frame stack,
   life counter, episode return, time-limit step count, ... of this project's and gymnasium's wrappers;
 - the base env's random generator (``np_random``: no-op counts, CartPole's reset noise);
-- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for a base env with
-  ``capture_state()`` / ``restore_state(state)`` methods (any family can add them: Pokemon Red's
-  PyBoy env does), what they return; for other envs, the base env's plain attributes
-  (CartPole's, Acrobot's, MountainCar's ``state``).
+- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for an env with a layer
+  whose class has ``capture_state()`` / ``restore_state(state)`` methods (any family can add them:
+  Pokemon Red's PyBoy env, MiniGrid's view wrapper), what the innermost such layer returns; for
+  other envs, the base env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
 
 ``state_fits(env, state)`` is False for a state saved from a differently wrapped env (an older
 version of the wrappers, say): ``restore_env_state`` raises ``ValueError`` for it.
@@ -56,10 +56,15 @@ def _set_attributes(obj: Any, state: dict[str, Any]) -> None:
             setattr(obj, name, value)
 
 
+def _capturer(env: gym.Env) -> Any:
+    """The innermost layer whose class can capture the episode itself, or None."""
+    return next((layer for layer in reversed(wrapper_chain(env)) if hasattr(type(layer), "capture_state")), None)
+
+
 def restorable(env: gym.Env) -> bool:
-    """True for Atari, gymnasium's classic-control envs and envs that capture themselves."""
+    """True for Atari, gymnasium's classic-control envs and envs with a layer that captures the episode."""
     base = env.unwrapped
-    return (hasattr(base, "ale") or hasattr(base, "capture_state")
+    return (hasattr(base, "ale") or _capturer(env) is not None
             or type(base).__module__.startswith("gymnasium.envs.classic_control"))
 
 
@@ -78,8 +83,8 @@ def env_state(env: gym.Env) -> dict[str, Any]:
     if hasattr(base, "ale"):
         emulator = base.ale.cloneState(include_rng=True).serialize()
         state["ale"] = np.frombuffer(emulator, dtype=np.uint8).copy()
-    elif hasattr(base, "capture_state"):
-        state["captured"] = base.capture_state()
+    elif _capturer(env) is not None:
+        state["captured"] = _capturer(env).capture_state()
     else:
         state["base"] = _plain_attributes(base)
     return state
@@ -97,6 +102,6 @@ def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
 
         base.ale.restoreState(ale_py.ALEState(np.asarray(state["ale"], dtype=np.uint8).tobytes()))
     elif "captured" in state:
-        base.restore_state(state["captured"])
+        _capturer(env).restore_state(state["captured"])
     else:
         _set_attributes(base, state["base"])

@@ -56,7 +56,7 @@ Info = dict[str, Any]
 Step = tuple[Any, SupportsFloat, bool, bool, Info]
 
 # gymnasium entry-point module -> the extra of this project that installs what it needs
-_EXTRAS = {"gymnasium.envs.box2d": "box2d"}
+_EXTRAS = {"gymnasium.envs.box2d": "box2d", "minigrid": "minigrid"}
 
 
 class OneHot(gym.ObservationWrapper, RecordConstructorArgs):

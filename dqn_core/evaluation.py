@@ -11,7 +11,10 @@ counts with what it scored so far, and the next one starts as a new game
 Episode extras (``info["episode"]`` beyond ``r`` and ``l``, see ``dqn_core.envs.EpisodeStats``) are
 kept per episode in ``EvalResult.extras``; ``mean_extras`` averages them.
 
-``greedy_action(q_network, obs, device)`` is the argmax action for one observation.
+``greedy_action(q_network, obs, device)`` is the argmax action for one observation. A recurrent
+network (``recurrent = True``, ``dqn_core.networks.RecurrentQNetwork``) needs its memory carried
+from step to step: ``Policy(q_network, device)`` does that for any network (``reset()`` at each new
+episode, ``q_values(obs)``, ``act(obs)``); evaluation and the scripts act through it.
 """
 
 from __future__ import annotations
@@ -55,6 +58,31 @@ def greedy_action(q_network: torch.nn.Module, obs: np.ndarray, device: torch.dev
     return int(q_values.argmax(dim=1).item())
 
 
+class Policy:
+    """Greedy actions from a Q-network, one observation at a time; a recurrent one keeps its state until reset()."""
+
+    def __init__(self, q_network: torch.nn.Module, device: torch.device):
+        self.q_network, self.device = q_network, device
+        self.recurrent = bool(getattr(q_network, "recurrent", False))
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = self.q_network.initial_state(1) if self.recurrent else None
+
+    def q_values(self, obs: np.ndarray) -> torch.Tensor:
+        """``(n_actions,)`` for one observation; a recurrent network's state moves one step on."""
+        with torch.no_grad():
+            batch = torch.from_numpy(np.asarray(obs)).to(self.device).unsqueeze(0)
+            if self.recurrent:
+                q, self.state = self.q_network.step(batch, self.state)
+            else:
+                q = self.q_network(batch)
+        return q[0]
+
+    def act(self, obs: np.ndarray) -> int:
+        return int(self.q_values(obs).argmax().item())
+
+
 def evaluate(
     env: gym.Env,
     q_network: torch.nn.Module,
@@ -73,13 +101,16 @@ def evaluate(
     extras: list[dict[str, float]] = []
     was_training = q_network.training
     q_network.eval()
+    policy = Policy(q_network, device)
     obs, _ = env.reset(seed=seed)
     for _ in range(episodes):
+        policy.reset()  # a new game: a recurrent network starts with an empty memory
         for _ in range(max_steps):
+            q_values = policy.q_values(obs)  # also before a random action: a recurrent memory sees every observation
             if rng.random() < epsilon:
                 action = int(rng.integers(env.action_space.n))
             else:
-                action = greedy_action(q_network, obs, device)
+                action = int(q_values.argmax().item())
             obs, _, terminated, truncated, info = env.step(action)
             if "episode" in info:
                 break

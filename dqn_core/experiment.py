@@ -117,10 +117,11 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[to
     return q_network.eval(), saved
 
 
-# env-id prefix -> the module of a pixel family other than Atari; its ``model_env(env_id, trained, network,
-# seed, render_mode)`` builds the env a model plays from the args it was trained with
-PIXEL_FAMILIES = {"Vizdoom": "dqn_core.vizdoom", "dqn/Crafter": "dqn_core.crafter",
-                  "dqn/PokemonRed": "dqn_core.pokemon"}
+# env-id prefix -> the module of an env family with its own builder: its ``model_env(env_id, trained, network,
+# seed, render_mode)`` builds the env a model plays from the args it was trained with. Other pixel models play
+# Atari, other vector models gymnasium's tasks (make_classic_env).
+FAMILIES = {"Vizdoom": "dqn_core.vizdoom", "dqn/Crafter": "dqn_core.crafter", "dqn/PokemonRed": "dqn_core.pokemon",
+            "MiniGrid-": "dqn_core.minigrid"}
 
 
 def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = None, seed: int | None = None,
@@ -130,12 +131,12 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
 
     network = saved["network"]
     env_id = env_id or saved["env_id"]
-    pixels = network["kind"] == "nature_cnn"
+    pixels = network["kind"] == "nature_cnn" or network.get("encoder") == "nature_cnn"
     trained = dict(saved.get("args", {}))  # the settings the model was trained with (older model files have none)
     trained.setdefault("frame_stack", network.get("in_channels"))
-    family = next((module for prefix, module in PIXEL_FAMILIES.items() if env_id.startswith(prefix)), None)
+    family = next((module for prefix, module in FAMILIES.items() if env_id.startswith(prefix)), None)
     try:
-        if pixels and family:
+        if family:
             env = importlib.import_module(family).model_env(env_id, trained, network, seed, render_mode)
         elif pixels:
             from dqn_core.atari import make_atari_env  # only pixel models load the emulator
@@ -148,9 +149,14 @@ def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = 
     except UsageError as err:
         raise UsageError(f"{path} holds {describe(network)} and cannot play {env_id}: {err}") from None
     n_actions, obs_shape = int(env.action_space.n), tuple(env.observation_space.shape)
-    if pixels and len(obs_shape) == 4:  # stacked color frames (k, 3, H, W): the network reads 3k channels
-        obs_shape = (obs_shape[0] * obs_shape[1], *obs_shape[2:])
-    expected = (network["in_channels"], *network.get("frame_size", (84, 84))) if pixels else (network["obs_dim"],)
+    if network["kind"] == "recurrent":
+        expected = tuple(network["obs_shape"])
+    elif pixels:
+        if len(obs_shape) == 4:  # stacked color frames (k, 3, H, W): the network reads 3k channels
+            obs_shape = (obs_shape[0] * obs_shape[1], *obs_shape[2:])
+        expected = (network["in_channels"], *network.get("frame_size", (84, 84)))
+    else:  # the MLP flattens what it is given: a stack of k vectors (k, n) is k * n numbers
+        obs_shape, expected = (math.prod(obs_shape),), (network["obs_dim"],)
     if network["n_actions"] != n_actions or obs_shape != expected:
         raise UsageError(f"{path} was trained for {network['n_actions']} actions and observations "
                          f"{expected}; {env_id} has {n_actions} and {obs_shape}")

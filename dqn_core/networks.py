@@ -1,8 +1,8 @@
 """Q-networks: one output per discrete action, optionally distributional and noisy.
 
 - ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False, ...)``: an MLP for
-  low-dimensional observations (CleanRL's CartPole sizes by default). Input: float tensor
-  ``(B, obs_dim)``.
+  low-dimensional observations (CleanRL's CartPole sizes by default). Input: ``(B, obs_dim)``, or
+  a stack of vectors ``(B, k, n)`` with ``obs_dim = k * n`` (flattened); any dtype, cast to float.
 - ``NatureCNN(n_actions, in_channels=4, dueling=False, ..., frame_size=(84, 84), device="cpu")``: the
   Nature-DQN torso (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack
   ``(B, C, H, W)`` as stored by the env and the replay buffer, ``(H, W) = frame_size`` (at least
@@ -31,7 +31,18 @@ Both networks take the same options:
 - ``noisy=True`` puts ``NoisyLinear`` layers (with ``sigma0``) in the head, the fully connected part
   after the torso; ``reset_noise()`` resamples them all.
 
-Both carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp", ...}`` or
+- ``RecurrentQNetwork(n_actions, obs_shape, encoder="mlp", hidden=(128,), lstm_size=128, ...)``: DRQN
+  (Hausknecht & Stone 2015): an encoder (an MLP over the flattened observation, or the Nature torso
+  for ``(C, H, W)`` uint8 frames, scaled by 1/255) -> an LSTM cell -> a linear Q head, per step.
+  ``sequence(obs, state, resets)`` runs ``(B, T, *obs_shape)`` and returns ``(B, T, n_actions)`` and
+  the final state; ``resets`` ``(B, T)`` zeroes the state before the steps where it is 1 (an
+  episode's start). ``step(obs, state)`` is one step ``(B, *obs_shape)``; ``initial_state(batch)``
+  is zeros; ``forward(obs)`` is one step from zeros (what a stateless caller gets).
+  ``recurrent = True`` tells ``dqn_core.evaluation`` to carry the state between steps.
+  ``HiddenState(network)`` is that state for a training loop, with ``reset()`` and a state dict (a
+  checkpoint part, so resume continues mid-episode with the same memory).
+
+All carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp", ...}`` or
 ``{"kind": "nature_cnn", ...}``; the distributional and noisy options appear only when used), so
 checkpoints say which architecture they hold; ``build_q_network(config, device)`` makes a fresh
 network from such a config.
@@ -179,7 +190,7 @@ class QNetwork(_QValues):
             else linear(width, n_actions * atoms)
 
     def _logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.torso(obs.float()))
+        return self.head(self.torso(obs.float().flatten(1)))  # (B, obs_dim), or a stack (B, k, n) read as k * n
 
 
 def nature_features(frame_size: tuple[int, int] | list[int]) -> int:
@@ -230,7 +241,91 @@ class NatureCNN(_QValues):
         return self.head(self.torso(obs.float() / 255.0))
 
 
-NETWORKS = {"mlp": QNetwork, "nature_cnn": NatureCNN}
+class RecurrentQNetwork(nn.Module):
+    """DRQN: an encoder, an LSTM cell and a linear head; Q-values for every step of a sequence."""
+
+    recurrent = True
+
+    def __init__(self, n_actions: int, obs_shape: Sequence[int], encoder: str = "mlp", hidden: Sequence[int] = (128,),
+                 lstm_size: int = 128, device: str | torch.device = "cpu"):
+        super().__init__()
+        obs_shape = [int(d) for d in obs_shape]
+        self.config = {"kind": "recurrent", "n_actions": n_actions, "obs_shape": obs_shape, "encoder": encoder,
+                       "hidden": list(hidden), "lstm_size": lstm_size}
+        self.n_actions, self.lstm_size, self.encoder_kind = n_actions, lstm_size, encoder
+        if encoder == "mlp":
+            layers: list[nn.Module] = [nn.Flatten()]
+            width = math.prod(obs_shape)
+            for h in hidden:
+                layers += [nn.Linear(width, h), nn.ReLU()]
+                width = h
+        elif encoder == "nature_cnn":
+            channels, *frame_size = obs_shape
+            layers = [nn.Conv2d(channels, 32, kernel_size=8, stride=4), nn.ReLU(),
+                      nn.Conv2d(32, 64, kernel_size=4, stride=2), nn.ReLU(),
+                      nn.Conv2d(64, 64, kernel_size=3, stride=1), nn.ReLU(), nn.Flatten()]
+            width = nature_features(frame_size)
+        else:
+            raise ValueError(f"unknown encoder {encoder!r}: mlp or nature_cnn")
+        self.encoder = nn.Sequential(*layers)
+        self.lstm = nn.LSTMCell(width, lstm_size)
+        self.head = nn.Linear(lstm_size, n_actions)
+        self.to(device)
+
+    def initial_state(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        zeros = torch.zeros(batch, self.lstm_size, device=self.head.weight.device)
+        return zeros, zeros.clone()
+
+    def _encode(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float()
+        return self.encoder(x / 255.0 if self.encoder_kind == "nature_cnn" else x)
+
+    def sequence(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None,
+                 resets: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        batch, steps = obs.shape[:2]
+        if steps == 0:  # an empty burn-in: the state as given
+            state = state if state is not None else self.initial_state(batch)
+            return obs.new_zeros((batch, 0, self.n_actions), dtype=torch.float32), state
+        features = self._encode(obs.flatten(0, 1)).view(batch, steps, -1)  # the encoder sees all steps at once
+        h, c = state if state is not None else self.initial_state(batch)
+        keep = None if resets is None else (1.0 - resets.float()).unsqueeze(2)  # (B, T, 1): 0 where a reset is
+        starts = [] if resets is None else resets.any(dim=0).tolist()  # the steps where some sequence resets
+        outputs = []
+        for t in range(steps):
+            if starts and starts[t]:
+                h, c = h * keep[:, t], c * keep[:, t]
+            h, c = self.lstm(features[:, t], (h, c))
+            outputs.append(h)
+        return self.head(torch.stack(outputs, dim=1)), (h, c)
+
+    def step(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
+             ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        q, state = self.sequence(obs.unsqueeze(1), state)
+        return q[:, 0], state
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.step(obs)[0]
+
+
+class HiddenState:
+    """The recurrent state a training loop carries from step to step; a checkpoint part."""
+
+    def __init__(self, network: RecurrentQNetwork):
+        self.network = network
+        self.reset()
+
+    def reset(self) -> None:
+        self.value = self.network.initial_state(1)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"h": self.value[0].detach().cpu(), "c": self.value[1].detach().cpu()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        device = self.network.head.weight.device
+        self.value = (torch.as_tensor(state["h"]).to(device), torch.as_tensor(state["c"]).to(device))
+
+
+NETWORKS = {"mlp": QNetwork, "nature_cnn": NatureCNN, "recurrent": RecurrentQNetwork}
 
 
 def describe(config: dict) -> str:
@@ -242,6 +337,9 @@ def describe(config: dict) -> str:
         return f"a {kind}NatureCNN with {config['in_channels']} input frames and {config['n_actions']} actions"
     if config.get("kind") == "mlp":
         return f"a {kind}MLP for {config['obs_dim']}-dim observations with {config['n_actions']} actions"
+    if config.get("kind") == "recurrent":
+        return (f"a recurrent ({config['encoder']} + LSTM {config['lstm_size']}) network for observations "
+                f"{tuple(config['obs_shape'])} with {config['n_actions']} actions")
     return f"a network of unknown kind {config.get('kind')!r}"
 
 
@@ -252,6 +350,6 @@ def build_q_network(config: dict, device: str | torch.device = "cpu") -> nn.Modu
         raise ValueError(f"unknown network kind {kind!r} (known: {', '.join(NETWORKS)}); "
                          "the file was written by another version of dqn")
     args = {k: v for k, v in config.items() if k != "kind"}
-    if kind == "nature_cnn":
-        return NatureCNN(**args, device=device)
+    if kind in ("nature_cnn", "recurrent"):
+        return NETWORKS[kind](**args, device=device)
     return QNetwork(**args).to(device)

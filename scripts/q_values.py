@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from dqn_core.envs import wrapper_chain
 from dqn_core.errors import UsageError
+from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model
 from dqn_core.run import parse_args, pick_device
 
@@ -78,10 +78,10 @@ if __name__ == "__main__":
 
     rng = np.random.default_rng(args.seed)
     rows = []
+    policy = Policy(q_network, device)  # carries a recurrent network's memory through the episode
     obs, _ = env.reset(seed=args.seed)
     for step in range(args.max_steps):
-        with torch.no_grad():
-            q = q_network(torch.from_numpy(np.asarray(obs)).to(device).unsqueeze(0))[0].float().cpu().numpy()
+        q = policy.q_values(obs).float().cpu().numpy()
         action = int(rng.integers(n_actions)) if rng.random() < args.epsilon else int(q.argmax())
         obs, reward, terminated, truncated, info = env.step(action)
         rows.append((step, action, float(reward), *q.tolist()))

@@ -22,7 +22,7 @@ import numpy as np
 
 from dqn_core.envs import episode_stats
 from dqn_core.errors import UsageError
-from dqn_core.evaluation import greedy_action
+from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model
 from dqn_core.run import parse_args, pick_device
 
@@ -65,6 +65,7 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
 
     rng = np.random.default_rng(args.seed)
+    policy = Policy(q_network, device)  # carries a recurrent network's memory through each game
     frames, returns = [], []
     obs, _ = env.reset(seed=args.seed)
     for step in range(args.max_steps):
@@ -75,12 +76,11 @@ if __name__ == "__main__":
                 raise UsageError(f'rendering {env_id} needs pygame; install it with: pip install -e ".[render]"') \
                     from None
             frames.append(cv2.resize(screen, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST))
-        if rng.random() < args.epsilon:
-            action = int(rng.integers(n_actions))
-        else:
-            action = greedy_action(q_network, obs, device)
+        q_values = policy.q_values(obs)
+        action = int(rng.integers(n_actions)) if rng.random() < args.epsilon else int(q_values.argmax())
         obs, _, terminated, truncated, info = env.step(action)
         if "episode" in info:
+            policy.reset()
             returns.append(info["episode"]["r"])
             print(f"game {len(returns)}: return {info['episode']['r']:+.1f}, {info['episode']['l']} frames")
             if len(returns) >= args.games:

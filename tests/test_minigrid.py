@@ -1,0 +1,130 @@
+"""MiniGrid's Memory task for the DQN and DRQN files: the view, the success flag, exact resume, the recurrent
+memory in evaluation and in the scripts."""
+
+from __future__ import annotations
+
+import builtins
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+import torch
+
+from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.env_state import env_state, restorable, restore_env_state
+from dqn_core.errors import UsageError
+from dqn_core.evaluation import Policy, evaluate
+from dqn_core.minigrid import make_minigrid_env
+from dqn_core.networks import RecurrentQNetwork
+from tests.helpers import run_in_process
+
+ENV = "MiniGrid-MemoryS7-v0"
+
+
+def test_the_view_actions_stack_and_success_flag():
+    env = make_minigrid_env(ENV, seed=0)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (147,) and obs.dtype == np.uint8 and env.action_space.n == 3
+    assert make_minigrid_env(ENV, frame_stack=4).observation_space.shape == (4, 147)
+    assert make_minigrid_env(ENV, n_actions=7).action_space.n == 7
+    rng = np.random.default_rng(0)
+    ends = []
+    for _ in range(30):
+        env.reset()
+        while True:
+            _, reward, terminated, truncated, info = env.step(int(rng.integers(3)))
+            if terminated or truncated:
+                ends.append((reward > 0, info["episode"]["success"], terminated))
+                break
+    assert all(float(won) == success for won, success, _ in ends)
+    assert {success for _, success, _ in ends} == {0.0, 1.0}  # random play both finds and misses the object
+
+
+def test_bad_ids_and_a_missing_package_are_one_line(monkeypatch):
+    with pytest.raises(UsageError, match="MiniGrid-\\* ids"):
+        make_minigrid_env("CartPole-v1")
+    with pytest.raises(UsageError, match="--n-actions must be in \\[1, 7\\]"):
+        make_minigrid_env(ENV, n_actions=9)
+    real_import = builtins.__import__
+
+    def no_minigrid(name, *args, **kwargs):
+        if name == "minigrid" or name.startswith("minigrid."):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_minigrid)
+    with pytest.raises(UsageError, match=r'pip install -e "\.\[minigrid\]"'):
+        make_minigrid_env(ENV)
+
+
+def test_an_episode_is_captured_and_restored_exactly():
+    env = make_minigrid_env(ENV, seed=0, frame_stack=2)
+    assert restorable(env)
+    env.reset(seed=3)
+    for action in [2, 2, 0, 2]:
+        env.step(action)
+    state = env_state(env)
+    actions = [1, 2, 2, 0, 2, 2, 1, 2] * 4
+    first = [(o.tobytes(), r, te, tr) for o, r, te, tr, _ in (env.step(a) for a in actions)]
+    restore_env_state(env, state)
+    again = [(o.tobytes(), r, te, tr) for o, r, te, tr, _ in (env.step(a) for a in actions)]
+    assert again == first
+
+
+def test_evaluation_carries_a_recurrent_memory_through_each_episode():
+    torch.manual_seed(0)
+    net = RecurrentQNetwork(3, (147,), hidden=(16,), lstm_size=8)
+    env = make_minigrid_env(ENV, seed=0)
+    result = evaluate(env, net, episodes=2, device=torch.device("cpu"), max_steps=40, seed=5)
+    # by hand: the state goes on from step to step and starts empty in each episode
+    env = make_minigrid_env(ENV, seed=0)
+    obs, _ = env.reset(seed=5)
+    policy, lengths = Policy(net, torch.device("cpu")), []
+    for _ in range(2):
+        policy.reset()
+        for step in range(40):
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            if terminated or truncated:
+                break
+        lengths.append(step + 1)
+        obs, _ = env.reset()
+    assert [min(length, 40) for length in result.lengths] == lengths
+
+
+TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size", "300", "--batch-size", "8",
+        "--target-network-frequency", "50", "--eval-freq", "200", "--eval-episodes", "2", "--eval-max-steps", "300",
+        "--checkpoint-freq", "200", "--device", "cpu"]
+FILES = {"dqn_minigrid": ["--frame-stack", "2"], "drqn_minigrid": ["--sequence-length", "4", "--burn-in", "2",
+                                                                  "--lstm-size", "8", "--hidden", "16"]}
+
+
+@pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
+@pytest.mark.parametrize("algo", list(FILES))
+def test_train_then_resume_both_ways(tmp_path, capsys, algo, with_buffer):
+    run_in_process(f"algos/{algo}.py", *TINY, *FILES[algo], "--save-buffer", "--output-dir", str(tmp_path),
+                   "--run-name", "a")
+    checkpoint = tmp_path / "a" / "checkpoints" / f"{algo}_200_steps.pt"
+    if not with_buffer:
+        saved = load_checkpoint(checkpoint)
+        saved["parts"]["buffer"] = None
+        checkpoint = tmp_path / "no_buffer.pt"
+        save_checkpoint(checkpoint, saved)
+    capsys.readouterr()
+    run_in_process(f"algos/{algo}.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path), "--run-name", "b")
+    out = capsys.readouterr().out
+    resumed = load_checkpoint(tmp_path / "b" / "final_model.pt")
+    if with_buffer:  # exact: the same weights and evaluations as the run that was never interrupted
+        assert "env restored mid-episode" in out
+        uninterrupted = load_checkpoint(tmp_path / "a" / "final_model.pt")
+        assert all(torch.equal(resumed["q_network"][k], uninterrupted["q_network"][k]) for k in resumed["q_network"])
+        assert (tmp_path / "b" / "eval.csv").read_text() == (tmp_path / "a" / "eval.csv").read_text()
+        assert "success" in (tmp_path / "a" / "eval_extras.csv").read_text()
+    else:
+        assert "at step 200: the checkpoint holds no replay buffer" in out
+    if algo == "drqn_minigrid" and with_buffer:  # the scripts play a recurrent model with its memory
+        run_in_process("scripts/render.py", "--model", str(tmp_path / "b" / "final_model.pt"),
+                       "--output", str(tmp_path / "memory.gif"), "--max-steps", "10")
+        assert len(imageio.mimread(tmp_path / "memory.gif")) >= 2
+        run_in_process("scripts/q_values.py", "--model", str(tmp_path / "b" / "final_model.pt"),
+                       "--output", str(tmp_path / "q.png"), "--max-steps", "10")
+        assert (tmp_path / "q.png").is_file()

@@ -1,0 +1,191 @@
+"""Sequence replay and the recurrent Q-network (DRQN): the buffer against a naive replay of the stream.
+
+The naive reference keeps the whole stream as episodes of (obs id, next obs id, action, reward,
+terminated), and the ring as the last ``capacity`` observations written (an episode writes its first
+observation, then one per step). Each observation carries a unique id in its bytes, so a sampled
+window can be traced back to the stream.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.networks import HiddenState, RecurrentQNetwork, build_q_network
+from dqn_core.sequences import SequenceReplayBuffer
+
+
+def encode(w: int) -> np.ndarray:
+    return np.array([w & 255, (w >> 8) & 255, (w >> 16) & 255], dtype=np.uint8)
+
+
+def decode(obs: np.ndarray) -> int:
+    return int(obs[0]) + (int(obs[1]) << 8) + (int(obs[2]) << 16)
+
+
+class NaiveStream:
+    """The stream as written, and which of it a ring of ``capacity`` observations still holds."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.written = 0  # observations written so far; ids are 1, 2, ...
+        self.steps: list[dict] = []  # every step: ids, episode, index in episode, action, reward, terminated
+        self.new_episode = True
+        self.episode = -1
+
+    def next_id(self) -> int:
+        self.written += 1
+        return self.written
+
+    def stored(self, obs_id: int) -> bool:
+        return obs_id > self.written - self.capacity
+
+
+def play(rng: np.random.Generator, buffer: SequenceReplayBuffer, naive: NaiveStream, n: int, mean_episode: float):
+    obs_id = None
+    for _ in range(n):
+        if naive.new_episode:
+            obs_id = naive.next_id()
+            naive.episode += 1
+            k = 0
+        else:
+            k = naive.steps[-1]["k"] + 1
+        next_id = naive.next_id()
+        action, reward = int(rng.integers(4)), float(rng.normal())
+        end = rng.random() < 1 / mean_episode
+        terminated = bool(end and rng.random() < 0.5)
+        truncated = bool(end and not terminated)
+        buffer.add(encode(obs_id), encode(next_id), action, reward, terminated, truncated)
+        naive.steps.append({"obs": obs_id, "next": next_id, "episode": naive.episode, "k": k, "action": action,
+                            "reward": reward, "terminated": terminated})
+        naive.new_episode = end
+        if not end and rng.random() < 0.02:  # a resumed run that could not restore its env cuts the episode
+            buffer.end_episode()
+            naive.new_episode = True
+        obs_id = next_id
+
+
+def naive_window(naive: NaiveStream, last: dict, length: int, burn_in: int, gamma: float) -> dict:
+    window = burn_in + length
+    by_obs = {s["obs"]: s for s in naive.steps}
+    real = [last]
+    while len(real) < window:
+        prev = by_obs.get(real[0]["obs"] - 1)
+        if prev is None or prev["episode"] != last["episode"] or not naive.stored(prev["obs"]):
+            break
+        real.insert(0, prev)
+    pad = window - len(real)
+    obs = np.zeros((window + 1, 3), dtype=np.uint8)
+    for i, step in enumerate(real):
+        obs[pad + i] = encode(step["obs"])
+    obs[window] = encode(last["next"])
+    zeros = [0] * pad
+    return {"obs": obs,
+            "actions": np.array(zeros + [s["action"] for s in real]),
+            "rewards": np.array(zeros + [s["reward"] for s in real], dtype=np.float32),
+            "discounts": np.array(zeros + [0.0 if s["terminated"] else gamma for s in real], dtype=np.float32),
+            "mask": np.array([float(p >= pad and p >= burn_in) for p in range(window)], dtype=np.float32),
+            "resets": np.array([float(p == pad) for p in range(window + 1)], dtype=np.float32)}
+
+
+def check(buffer: SequenceReplayBuffer, naive: NaiveStream) -> None:
+    stored = [s for s in naive.steps if naive.stored(s["obs"])]
+    last = buffer.last_indices()
+    assert len(buffer) == len(stored) == len(last)
+    assert [decode(buffer.obs[slot]) for slot in last] == [s["obs"] for s in stored]  # oldest first
+    batch = buffer.get(last)
+    by_obs = {s["obs"]: s for s in stored}
+    for row in range(len(last)):
+        step = by_obs[decode(batch.obs[row, buffer.window - 1].numpy())]
+        expected = naive_window(naive, step, buffer.length, buffer.burn_in, buffer.gamma)
+        for name, value in expected.items():
+            np.testing.assert_array_equal(getattr(batch, name)[row].numpy(), value, err_msg=name)
+
+
+@settings(max_examples=40, deadline=None)
+@given(capacity=st.integers(2, 60), length=st.integers(1, 8), burn_in=st.integers(0, 5),
+       mean_episode=st.floats(1.0, 30.0), laps=st.floats(0.2, 4.0), seed=st.integers(0, 2**31))
+def test_windows_match_a_naive_replay_of_the_stream(capacity, length, burn_in, mean_episode, laps, seed):
+    rng = np.random.default_rng(seed)
+    buffer = SequenceReplayBuffer(capacity, (3,), length=length, burn_in=burn_in, gamma=0.9, seed=seed)
+    naive = NaiveStream(capacity)
+    play(rng, buffer, naive, max(1, int(laps * capacity)), mean_episode)
+    check(buffer, naive)
+
+
+def test_a_window_by_hand():
+    """Episode A: 3 steps, terminated; episode B: 2 steps so far. Length 2, burn-in 1, capacity 10."""
+    buffer = SequenceReplayBuffer(10, (3,), length=2, burn_in=1, gamma=0.5)
+    ids = iter(range(1, 100))
+    a = [next(ids) for _ in range(4)]  # o0..o3 of episode A
+    for k in range(3):
+        buffer.add(encode(a[k]), encode(a[k + 1]), k, 10.0 + k, terminated=k == 2, truncated=False)
+    b = [next(ids) for _ in range(3)]
+    for k in range(2):
+        buffer.add(encode(b[k]), encode(b[k + 1]), 5, 1.0, False, False)
+    assert len(buffer) == 5 and buffer.nbytes < 10 * (3 + 8 + 4 + 1 + 1 + 8) + 1
+    last_a = buffer.last_indices()[2]  # A's last step
+    w = buffer.get(np.array([last_a]))
+    assert [decode(o) for o in w.obs[0].numpy()] == [a[0], a[1], a[2], a[3]]  # burn-in o0, trained o1 o2, next o3
+    assert w.actions[0].tolist() == [0, 1, 2] and w.rewards[0].tolist() == [10.0, 11.0, 12.0]
+    assert w.discounts[0].tolist() == [0.5, 0.5, 0.0] and w.mask[0].tolist() == [0.0, 1.0, 1.0]
+    assert w.resets[0].tolist() == [1.0, 0.0, 0.0, 0.0]
+    first_b = buffer.last_indices()[3]  # B's first step: two padding positions before it
+    w = buffer.get(np.array([first_b]))
+    assert [decode(o) for o in w.obs[0].numpy()] == [0, 0, b[0], b[1]]
+    assert w.mask[0].tolist() == [0.0, 0.0, 1.0] and w.resets[0].tolist() == [0.0, 0.0, 1.0, 0.0]
+
+
+def test_sampling_covers_stored_steps_and_state_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    buffer = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=3)
+    naive = NaiveStream(50)
+    play(rng, buffer, naive, 120, 8.0)
+    batch = buffer.sample(500)
+    assert set(batch.last.tolist()) == set(buffer.last_indices().tolist())
+    save_checkpoint(tmp_path / "b.pt", {"buffer": buffer.state_dict()})
+    again = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=99)
+    again.load_state_dict(load_checkpoint(tmp_path / "b.pt")["buffer"])
+    a, b = buffer.sample(16), again.sample(16)
+    assert all(torch.equal(x, y) for x, y in zip(a[:-1], b[:-1], strict=True))
+    with pytest.raises(ValueError, match="capacity"):
+        SequenceReplayBuffer(40, (3,)).load_state_dict(buffer.state_dict())
+
+
+# -- the recurrent Q-network ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("encoder, shape", [("mlp", (147,)), ("nature_cnn", (1, 36, 36))])
+def test_sequence_equals_step_by_step_and_resets_zero_the_state(encoder, shape):
+    torch.manual_seed(0)
+    net = RecurrentQNetwork(3, shape, encoder=encoder, hidden=(16,), lstm_size=8)
+    obs = torch.randint(0, 255, (2, 5, *shape), dtype=torch.uint8)
+    resets = torch.zeros(2, 5)
+    resets[1, 3] = 1.0  # the second sequence starts an episode at step 3
+    q, (h, c) = net.sequence(obs, resets=resets)
+    assert q.shape == (2, 5, 3) and h.shape == (2, 8)
+    state = net.initial_state(2)
+    for t in range(5):
+        if t == 3:
+            state = (state[0] * torch.tensor([[1.0], [0.0]]), state[1] * torch.tensor([[1.0], [0.0]]))
+        q_t, state = net.step(obs[:, t], state)
+        torch.testing.assert_close(q_t, q[:, t])
+    # after the reset, the second sequence's Q-values are those of a fresh start at step 3
+    fresh, _ = net.sequence(obs[1:, 3:])
+    torch.testing.assert_close(fresh[0], q[1, 3:])
+    assert build_q_network(net.config).config == net.config
+
+
+def test_hidden_state_is_a_checkpoint_part(tmp_path):
+    net = RecurrentQNetwork(3, (4,), hidden=(8,), lstm_size=5)
+    memory = HiddenState(net)
+    _, memory.value = net.step(torch.ones(1, 4), memory.value)
+    save_checkpoint(tmp_path / "m.pt", {"memory": memory.state_dict()})
+    other = HiddenState(net)
+    other.load_state_dict(load_checkpoint(tmp_path / "m.pt")["memory"])
+    assert torch.equal(other.value[0], memory.value[0]) and torch.equal(other.value[1], memory.value[1])
+    other.reset()
+    assert not other.value[0].any()
