@@ -164,6 +164,8 @@ def make_vizdoom_env(
 def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
               render_mode: str | None = None) -> gym.Env:
     """The env a model plays, from the args it was trained with (``dqn_core.experiment.env_for_model``)."""
-    return make_vizdoom_env(env_id, seed=seed, frame_stack=trained["frame_stack"],
-                            frame_skip=trained.get("frame_skip", 4), screen_size=network.get("frame_size", (84, 84)),
+    recurrent = network["kind"] == "recurrent"  # DRQN: one frame a step, its size in the network's obs shape
+    size = tuple(network["obs_shape"][1:]) if recurrent else network.get("frame_size", (84, 84))
+    return make_vizdoom_env(env_id, seed=seed, frame_stack=1 if recurrent else trained["frame_stack"],
+                            frame_skip=trained.get("frame_skip", 4), screen_size=size,
                             actions=trained.get("actions"), render_mode=render_mode)

@@ -140,3 +140,20 @@ def test_frames_too_small_for_the_nature_cnn_are_one_line():
     done = run("algos/dqn_vizdoom.py", "--screen-size", "30", "45")
     assert done.returncode == 2 and done.stderr.strip().count("\n") == 0
     assert "--screen-size needs a height and a width, each in [36, 1024]" in done.stderr
+
+
+def test_drqn_on_one_frame_trains_resumes_and_renders(tmp_path, capsys):
+    tiny = [*ATARI_TINY, "--batch-size", "4", "--sequence-length", "4", "--burn-in", "2", "--lstm-size", "16"]
+    run_in_process("algos/drqn_vizdoom.py", *tiny, "--device", "cpu", "--save-buffer", "--output-dir", str(tmp_path),
+                   "--run-name", "a")
+    checkpoint = tmp_path / "a" / "checkpoints" / "drqn_vizdoom_120_steps.pt"
+    saved = load_checkpoint(checkpoint)
+    assert saved["network"]["kind"] == "recurrent" and saved["network"]["obs_shape"] == [1, 84, 84]
+    assert set(saved["parts"]["memory"]) == {"h", "c"}  # the LSTM state while acting is a checkpoint part
+    capsys.readouterr()
+    run_in_process("algos/drqn_vizdoom.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path),
+                   "--run-name", "b")
+    assert "replay buffer restored (120 transitions); this env cannot be restored" in capsys.readouterr().out
+    run_in_process("scripts/render.py", "--model", str(tmp_path / "b" / "final_model.pt"),
+                   "--output", str(tmp_path / "drqn.gif"), "--max-steps", "10")
+    assert len(imageio.mimread(tmp_path / "drqn.gif")) >= 2

@@ -1,0 +1,199 @@
+"""DRQN (Hausknecht & Stone 2015; Lample & Chaplot 2016) on ViZDoom: an LSTM over single first-person frames.
+
+    python algos/drqn_vizdoom.py --env-id VizdoomHealthGathering-v1 --total-timesteps 500000
+    python algos/drqn_vizdoom.py --env-id VizdoomMyWayHome-v1 --sequence-length 20 --burn-in 10
+
+Needs the vizdoom extra: pip install -e ".[vizdoom]". algos/dqn_vizdoom.py's loop with one frame per
+step instead of a stack of 4, and three changes: the Q-network (the Nature torso, then an LSTM) has a
+recurrent state, carried while acting and reset when an episode starts; the replay samples windows
+of consecutive steps; the loss runs the network over each window after a burn-in that only warms up
+the state (R2D2, Kapturowski et al. 2019).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from dqn_core.experiment import Experiment
+from dqn_core.networks import HiddenState, RecurrentQNetwork
+from dqn_core.run import bf16_autocast, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.schedules import linear_schedule
+from dqn_core.sequences import SequenceReplayBuffer
+from dqn_core.td import dqn_loss, td_target
+from dqn_core.vizdoom import make_vizdoom_env
+
+ALGO = Path(__file__).stem
+
+
+@dataclass
+class Args:
+    exp_name: str = ALGO
+    """name of this experiment (part of the run folder name; no path separators)"""
+    seed: int = 1
+    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    torch_deterministic: bool = True
+    """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
+    device: str = "auto"
+    """auto, cpu, cuda, cuda:N or mps (auto: CUDA, then MPS, then the CPU)"""
+    output_dir: str = "runs"
+    """folder that holds one sub-folder per run"""
+    run_name: str | None = None
+    """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
+    env_id: str = "VizdoomBasic-v1"
+    """ViZDoom scenario id, e.g. VizdoomBasic-v1, VizdoomDefendCenter-v1, VizdoomHealthGathering-v1"""
+    actions: list[str] | None = None
+    """the action set: button names, several pressed together joined by + (None: each button alone)"""
+    frame_skip: int = 4
+    """game tics each action is held for, in [1, 64]"""
+    screen_size: tuple[int, int] = (84, 84)
+    """height and width of the grayscale frames, each in [36, 1024] (the Nature CNN needs 36x36 at least)"""
+    lstm_size: int = 256
+    """units of the LSTM cell after the Nature torso, in [1, 4096]"""
+    sequence_length: int = 10
+    """steps of each replayed window that are trained on, in [1, 1000]"""
+    burn_in: int = 5
+    """steps before them that only warm up the recurrent state (0: start from zeros), in [0, 1000]"""
+    reward_scale: float = 0.01
+    """rewards are multiplied by this before they are stored (Basic's kill is worth 100); returns stay raw, > 0"""
+    total_timesteps: int = 100_000
+    """agent steps to train for (each is --frame-skip game tics), >= 1"""
+    learning_rate: float = 1e-4
+    """Adam learning rate, > 0"""
+    buffer_size: int = 50_000
+    """replay capacity in frames, >= 1 (a step uses one, an episode's last frame one more: ~7.1 KB each at 84x84)"""
+    gamma: float = 0.99
+    """discount factor, in [0, 1]"""
+    target_network_frequency: int = 1000
+    """steps between copies of the online network into the target network, >= 1"""
+    batch_size: int = 16
+    """windows per gradient step (each trains up to --sequence-length steps), >= 1 (and at most --buffer-size)"""
+    exploration_initial_eps: float = 1.0
+    """epsilon at the start of training, in [0, 1]"""
+    exploration_final_eps: float = 0.01
+    """epsilon after the exploration phase, in [0, 1]"""
+    exploration_fraction: float = 0.2
+    """fraction of total_timesteps over which epsilon decays linearly to its final value, in [0, 1]"""
+    learning_starts: int = 5_000
+    """steps of random-ish play before the first gradient step, >= 0 (at least --batch-size)"""
+    train_frequency: int = 4
+    """env steps between gradient steps, >= 1"""
+    loss: Literal["mse", "huber"] = "huber"
+    """TD loss: Huber (smooth L1, as SB3) or mean squared error"""
+    bf16: bool = False
+    """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    max_grad_norm: float = 10.0
+    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
+    eval_freq: int = 25_000
+    """evaluate every this many steps, >= 0 (0: only at the end)"""
+    eval_episodes: int = 10
+    """full episodes (raw return) per evaluation, >= 1"""
+    eval_epsilon: float = 0.0
+    """epsilon of the evaluation policy, in [0, 1] (0: greedy)"""
+    eval_max_steps: int = 10_000
+    """step cap of one evaluation episode, >= 1 (the scenarios' own timeouts usually end it first)"""
+    checkpoint_freq: int = 100_000
+    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    save_buffer: bool = False
+    """put the replay buffer into the checkpoints (~7.1 KB per frame; without it a resume refills the buffer)"""
+    resume: str | None = None
+    """checkpoint to continue from; flags not given default to the values saved in it"""
+
+
+if __name__ == "__main__":
+    # Adam's state decays into denormal floats, ~14x slower on x86; set this before torch starts threads
+    torch.set_flush_denormal(True)
+    args = parse_args(Args)
+    device = pick_device(args.device, bf16=args.bf16)
+    seed_everything(args.seed, args.torch_deterministic)
+    rng = np.random.default_rng(args.seed)
+
+    def make_env(seed: int):
+        return make_vizdoom_env(args.env_id, seed=seed, frame_stack=1, frame_skip=args.frame_skip,  # one frame a step
+                                screen_size=args.screen_size, actions=args.actions)
+
+    env, eval_env = make_env(args.seed), make_env(args.seed + 10_000)
+    n_actions = int(env.action_space.n)
+
+    obs_shape = env.observation_space.shape  # (1, H, W)
+    q_network = RecurrentQNetwork(n_actions, obs_shape, encoder="nature_cnn", hidden=(), lstm_size=args.lstm_size,
+                                  device=device)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
+    target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
+
+    rb = SequenceReplayBuffer(args.buffer_size, obs_shape, np.uint8, length=args.sequence_length, burn_in=args.burn_in,
+                              gamma=args.gamma, device=device, seed=args.seed)
+    memory = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
+
+    # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
+    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+             "rng": rng, "env": env, "buffer": rb, "memory": memory}
+    run = Experiment(args, ALGO, saved, eval_env, device)
+    start_step = run.start()  # 0, or the step of --resume with every entry of `saved` restored
+    if run.env_restored:  # never for ViZDoom (the engine's state cannot be captured); kept for the same shape
+        obs = run.obs
+    else:
+        obs, _ = env.reset(seed=args.seed + start_step)
+        memory.reset()
+    learning_starts = args.learning_starts
+    if run.resumed and not run.buffer_restored:  # the checkpoint holds no buffer: refill it first
+        learning_starts = start_step + min(args.learning_starts, args.buffer_size)
+
+    for global_step in range(start_step, args.total_timesteps):
+        # act: epsilon-greedy on the online network; the memory takes in every frame, also before a random action
+        epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
+                                  args.exploration_fraction * args.total_timesteps, global_step)
+        with torch.no_grad():
+            q_values, memory.value = q_network.step(torch.from_numpy(obs).to(device).unsqueeze(0), memory.value)
+        if rng.random() < epsilon:
+            action = int(rng.integers(n_actions))
+        else:
+            action = int(q_values.argmax().item())
+
+        # step and store; a scenario's timeout is truncated=True, terminated=False (DoomTimeout)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, next_obs, action, reward * args.reward_scale, terminated, truncated)
+        run.log_episode(global_step, info)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+            memory.reset()  # a new episode: nothing to remember yet
+
+        # train: one TD step over a batch of windows every train_frequency env steps
+        if global_step >= learning_starts:
+            if global_step % args.train_frequency == 0:
+                data = rb.sample(args.batch_size)  # obs (W, B + L + 1, ...); steps, masks (W, B + L); B = burn-in
+                b = args.burn_in
+                with bf16_autocast(device, args.bf16):
+                    with torch.no_grad():  # the target is a fixed number: no gradient flows into it
+                        # the target network runs over the whole window, its own burn-in included
+                        next_q = target_network.sequence(data.obs, resets=data.resets)[0][:, b + 1:]
+                        target = td_target(data.rewards[:, b:].flatten(), data.discounts[:, b:].flatten(),
+                                           next_q.flatten(0, 1))
+                        # burn-in: the first b steps only warm up the online network's state
+                        _, state = q_network.sequence(data.obs[:, :b], resets=data.resets[:, :b])
+                    q = q_network.sequence(data.obs[:, b:-1], state, resets=data.resets[:, b:-1])[0]
+                    q_sa = q.gather(2, data.actions[:, b:].unsqueeze(2)).squeeze(2).flatten()
+                    mask = data.mask[:, b:].flatten()  # 0 for the padding before an episode's first step
+                    loss = dqn_loss(q_sa, target, args.loss, weights=mask / mask.mean())  # the mean over real steps
+                optimizer.zero_grad()
+                loss.backward()
+                if args.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                optimizer.step()
+                run.log_train(loss, q_sa[mask > 0])
+
+            # sync target: a hard copy every target_network_frequency steps
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+        # log, evaluate, checkpoint
+        run.after_step(global_step + 1, obs, epsilon)
+    run.finish()
+    env.close()
+    eval_env.close()
