@@ -70,6 +70,8 @@ class Args:
     """TD loss: mean squared error or Huber (smooth L1)"""
     bf16: bool = False
     """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    max_grad_norm: float = 0.0
+    """clip the gradient's global norm to this, >= 0 (0, as in CleanRL's CartPole file: no clipping)"""
     eval_freq: int = 100_000
     """evaluate every this many steps, >= 0 (0: only at the end)"""
     eval_episodes: int = 10
@@ -146,6 +148,8 @@ if __name__ == "__main__":
                     loss = dqn_loss(q_sa, target, args.loss)
                 optimizer.zero_grad()
                 loss.backward()
+                if args.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
                 run.log_train(loss, q_sa)
 

@@ -43,7 +43,9 @@ that fits, instead of a run the OOM killer stops hours later, when the ring has 
 going: a resumed run whose env could not be restored starts a new episode after it.
 
 Saving: ``state_dict()`` holds only numpy arrays and plain Python numbers (the random generator's
-state included). ``dqn_core.checkpoint.save_checkpoint`` stores those arrays as tensors, so
+state included). Before the ring has gone round once, it holds only the part written so far (a
+checkpoint at 200k steps of a 1M-transition Pong buffer is a fifth of the full size); the rest is
+zeros on load. ``dqn_core.checkpoint.save_checkpoint`` stores those arrays as tensors, so
 ``dqn_core.checkpoint.load_checkpoint`` (``torch.load(weights_only=True)``) reads the file back, and
 ``load_state_dict`` takes either the arrays or those tensors. A plain ``torch.save`` of the state
 dict would pickle numpy arrays, which ``weights_only=True`` refuses.
@@ -138,6 +140,7 @@ class _Ring:
         self.truncated = np.zeros(capacity, dtype=np.bool_)
         self.cursor = 0  # slot the next transition is written to
         self.size = 0  # number of stored transitions whose observations can be rebuilt, the newest ones
+        self.high_water = 0  # slots ever written: before the first wrap, the ones after it are still zeros
         self.pending = 0  # the newest transitions still waiting for their n-step window (see _count_pending)
 
     def __len__(self) -> int:
@@ -151,6 +154,7 @@ class _Ring:
         self.truncated[slot] = truncated
         self.cursor = (slot + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        self.high_water = max(self.high_water, slot + 1)
         self.pending = 0 if terminated or truncated else min(self.pending + 1, self.n_step - 1)
         return slot
 
@@ -248,8 +252,12 @@ class _Ring:
         """Bytes held by the buffer's arrays."""
         return sum(getattr(self, name).nbytes for name in self._array_names)
 
+    def _used(self, name: str) -> int:
+        """Leading entries of the array ``name`` ever written: all a checkpoint needs of it."""
+        return self.high_water
+
     def state_dict(self) -> dict[str, Any]:
-        state: dict[str, Any] = {name: getattr(self, name) for name in self._array_names}
+        state: dict[str, Any] = {name: getattr(self, name)[: self._used(name)] for name in self._array_names}
         state.update({name: int(getattr(self, name)) for name in self._scalar_names})
         state["capacity"] = self.capacity
         state["rng"] = self.rng.bit_generator.state
@@ -265,14 +273,16 @@ class _Ring:
             theirs = state[name]
             theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
             mine = getattr(self, name)
-            if mine.shape != theirs.shape or mine.dtype != theirs.dtype:
+            if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
                 raise ValueError(
                     f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
-                    f"expected {mine.dtype}{list(mine.shape)}"
+                    f"expected {mine.dtype}{list(mine.shape)} or its first rows"
                 )
-            mine[...] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
+            mine[: len(theirs)] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
+            mine[len(theirs):] = 0  # never written before the checkpoint (saved as the written part only)
         for name in self._scalar_names:
             setattr(self, name, int(state[name]))
+        self.high_water = len(state["actions"])
         self.rng.bit_generator.state = state["rng"]
         self.pending = self._count_pending()
 
@@ -349,6 +359,11 @@ class FrameReplayBuffer(_Ring):
         # How far back from next_obs's newest frame each of the stack + 1 frames is, oldest first:
         # obs uses the first `stack`, next_obs the last `stack`.
         self._steps_back = np.arange(stack, -1, -1)
+
+    def _used(self, name: str) -> int:
+        if name == "frames":  # the frame ring fills in its own order
+            return min(self.frames_written, self.n_frames)
+        return super()._used(name)
 
     @staticmethod
     def frames_for(capacity: int, stack: int) -> int:

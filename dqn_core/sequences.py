@@ -29,7 +29,8 @@ terminated one gets 0. ``end_episode()`` cuts the episode still going (a resumed
 could not be restored): its newest step then bootstraps from the observation the buffer holds.
 
 Saving: ``state_dict`` / ``load_state_dict`` as for ``dqn_core.buffers`` (numpy arrays, plain
-numbers and the generator's state, readable with ``weights_only=True``).
+numbers and the generator's state, readable with ``weights_only=True``; before the ring has gone
+round once, only the slots written so far).
 """
 
 from __future__ import annotations
@@ -161,7 +162,8 @@ class SequenceReplayBuffer:
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
 
     def state_dict(self) -> dict[str, Any]:
-        state: dict[str, Any] = {name: getattr(self, name) for name in self._array_names}
+        # before the ring has gone round once, only the slots written so far (the rest are zeros on load)
+        state: dict[str, Any] = {name: getattr(self, name)[: self.stored] for name in self._array_names}
         state.update({name: int(getattr(self, name)) for name in self._scalar_names})
         state["capacity"] = self.capacity
         state["rng"] = self.rng.bit_generator.state
@@ -177,10 +179,11 @@ class SequenceReplayBuffer:
             theirs = state[name]
             theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
             mine = getattr(self, name)
-            if mine.shape != theirs.shape or mine.dtype != theirs.dtype:
+            if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
                 raise ValueError(f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
-                                 f"expected {mine.dtype}{list(mine.shape)}")
-            mine[...] = theirs
+                                 f"expected {mine.dtype}{list(mine.shape)} or its first rows")
+            mine[: len(theirs)] = theirs
+            mine[len(theirs):] = 0
         for name in self._scalar_names:
             setattr(self, name, int(state[name]))
         self.rng.bit_generator.state = state["rng"]

@@ -153,6 +153,30 @@ def test_state_dict_round_trip_through_a_weights_only_checkpoint(tmp_path):
         FrameReplayBuffer(40, frame_shape=FRAME).load_state_dict(buffer.state_dict())
 
 
+@pytest.mark.parametrize("kind", ["frames", "vectors"])
+def test_a_checkpoint_of_a_partly_filled_buffer_holds_only_the_written_part(tmp_path, kind):
+    rng = np.random.default_rng(2)
+    if kind == "frames":
+        buffer, copy = FrameReplayBuffer(1000, frame_shape=FRAME, stack=4, seed=3), FrameReplayBuffer(1000, FRAME, 4)
+        transitions = [t for t, _ in stream(rng, 120, 4, mean_episode=10.0)]
+        other = [t for t, _ in stream(rng, 300, 4, mean_episode=10.0)]
+    else:
+        buffer, copy = ReplayBuffer(1000, (3,), seed=3), ReplayBuffer(1000, (3,))
+        transitions = list(vector_stream(rng, 120, mean_episode=10.0))
+        other = list(vector_stream(rng, 300, mean_episode=10.0))
+    for transition in transitions:
+        buffer.add(*transition)
+    state = buffer.state_dict()
+    assert len(state["actions"]) == 120 and all(len(state[n]) <= 200 for n in buffer._array_names)
+    save_checkpoint(tmp_path / "buffer.pt", {"buffer": state})
+    for transition in other:  # a used buffer: loading must also clear what it held beyond the saved part
+        copy.add(*transition)
+    copy.load_state_dict(load_checkpoint(tmp_path / "buffer.pt")["buffer"])
+    assert_same_batch(buffer.sample(32), copy.sample(32))
+    for name in buffer._array_names:
+        np.testing.assert_array_equal(getattr(copy, name), getattr(buffer, name), err_msg=name)
+
+
 def test_misuse_gives_clear_errors():
     buffer = FrameReplayBuffer(10, frame_shape=FRAME, stack=2)
     with pytest.raises(ValueError, match="empty"):
