@@ -3,7 +3,10 @@
     python scripts/aggregate.py sweeps/<sweep name> --output results/ablation
     python scripts/aggregate.py runs/ --output summary
 
-Every folder under the given paths that holds ``config.json`` and ``eval.csv`` is a run. Runs whose
+Every folder under the given paths that holds ``config.json``, ``eval.csv`` and ``final_model.pt``
+(a finished run; unfinished ones are counted and left out) is a run. ``--metric`` picks the number:
+``mean_return`` from ``eval.csv``, or an episode extra from ``eval_extras.csv`` (``success`` on
+MiniGrid, ``crafter_score``, ``unique_positions``). Runs whose
 settings differ only in ``--seed`` (and in where they were written) form one group; a group is named
 by its training file and by the settings that differ between groups. For each (group, env) the
 final greedy evaluations of the runs give: their mean +- std, their interquartile mean (IQM: the
@@ -41,23 +44,33 @@ class Args:
     """prefix of the files to write: <output>.csv, <output>.md, <output>_<env>.png"""
     resamples: int = 2000
     """bootstrap resamples for the confidence intervals, >= 100"""
+    metric: str = "mean_return"
+    """what to aggregate: mean_return (eval.csv), or a column of eval_extras.csv such as success or crafter_score"""
 
 
-def find_runs(paths: list[str]) -> list[dict]:
-    runs = []
+def find_runs(paths: list[str], metric: str = "mean_return") -> list[dict]:
+    runs, unfinished = [], 0
+    table = "eval.csv" if metric == "mean_return" else "eval_extras.csv"
     for path in paths:
         for config in sorted(Path(path).expanduser().rglob("config.json")):
-            eval_csv = config.parent / "eval.csv"
-            if not eval_csv.is_file():
+            eval_csv = config.parent / table
+            if not (config.parent / "eval.csv").is_file():
                 continue
-            with eval_csv.open() as f:
-                rows = [r for r in csv.DictReader(f) if r.get("mean_return")]
+            if not (config.parent / "final_model.pt").is_file():
+                unfinished += 1
+                continue
+            rows = []
+            if eval_csv.is_file():
+                with eval_csv.open() as f:
+                    rows = [r for r in csv.DictReader(f) if r.get(metric)]
             if rows:
                 runs.append({"folder": config.parent, "config": json.loads(config.read_text()),
                              "steps": np.array([int(r["step"]) for r in rows]),
-                             "returns": np.array([float(r["mean_return"]) for r in rows])})
+                             "returns": np.array([float(r[metric]) for r in rows])})
+    if unfinished:
+        print(f"left out {unfinished} unfinished run(s) (no final_model.pt yet)")
     if not runs:
-        raise UsageError(f"no run folders (config.json and eval.csv) under {', '.join(paths)}")
+        raise UsageError(f"no finished run folders with {metric} in {table} under {', '.join(paths)}")
     return runs
 
 
@@ -95,7 +108,7 @@ if __name__ == "__main__":
     if args.resamples < 100:
         raise UsageError(f"--resamples must be >= 100, got {args.resamples}")
     rng = np.random.default_rng(0)
-    groups = group_runs(find_runs(args.paths))
+    groups = group_runs(find_runs(args.paths, args.metric))
     rows = []
     for (label, env_id), members in sorted(groups.items(), key=lambda item: (item[0][1], item[0][0])):
         finals = np.array([m["returns"][-1] for m in members])
@@ -135,7 +148,7 @@ if __name__ == "__main__":
             ax.fill_between(steps, band[:, 0], band[:, 1], alpha=0.2)
         ax.set_title(env_id)
         ax.set_xlabel("steps")
-        ax.set_ylabel("greedy eval return")
+        ax.set_ylabel("greedy eval return" if args.metric == "mean_return" else f"greedy eval {args.metric}")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()

@@ -113,3 +113,25 @@ def test_iqm_and_bootstrap_by_hand():
     assert low == high == 5.0
     low, high = bootstrap(np.array([0.0, 10.0]), np.mean, 2000, np.random.default_rng(0))
     assert low == 0.0 and high == 10.0  # both resamples of one value appear
+
+
+def test_aggregate_reads_an_episode_extra_and_leaves_out_unfinished_runs(tmp_path):
+    import json
+
+    for seed, success, finished in ((1, 0.5, True), (2, 0.7, True), (3, 0.0, False)):
+        folder = tmp_path / f"run{seed}"
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"exp_name": "drqn_minigrid", "env_id": "MiniGrid-MemoryS7-v0",
+                                                        "seed": seed}))
+        (folder / "eval.csv").write_text("step,mean_return,std_return,mean_length,episodes\n100,0.3,0.1,5,10\n")
+        (folder / "eval_extras.csv").write_text(f"step,success\n100,{success}\n")
+        if finished:
+            (folder / "final_model.pt").write_bytes(b"")
+    done = run("scripts/aggregate.py", str(tmp_path), "--metric", "success", "--output", str(tmp_path / "agg" / "t"),
+               timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "left out 1 unfinished run(s)" in done.stdout
+    assert "| MiniGrid-MemoryS7-v0 | drqn_minigrid | 2 | 100 | 0.60 +- 0.10 |" in done.stdout
+    missing = run("scripts/aggregate.py", str(tmp_path), "--metric", "crafter_score", "--output", str(tmp_path / "x"),
+                  timeout=120)
+    assert missing.returncode == 2 and "no finished run folders with crafter_score" in missing.stderr
