@@ -82,11 +82,13 @@ def test_evaluation_carries_a_recurrent_memory_through_each_episode():
     policy, lengths = Policy(net, torch.device("cpu")), []
     for _ in range(2):
         policy.reset()
-        for step in range(40):
+        length = 0
+        while length < 40:
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            length += 1
             if terminated or truncated:
                 break
-        lengths.append(step + 1)
+        lengths.append(length)
         obs, _ = env.reset()
     assert [min(length, 40) for length in result.lengths] == lengths
 
