@@ -74,23 +74,25 @@ def test_an_episode_is_captured_and_restored_exactly():
 def test_evaluation_carries_a_recurrent_memory_through_each_episode():
     torch.manual_seed(0)
     net = RecurrentQNetwork(3, (147,), hidden=(16,), lstm_size=8)
+    calls = []
+    real_step = net.step
+
+    def recorded(obs, state=None):
+        q, out = real_step(obs, state)
+        calls.append((state, out))
+        return q, out
+
+    net.step = recorded
     env = make_minigrid_env(ENV, seed=0)
-    result = evaluate(env, net, episodes=2, device=torch.device("cpu"), max_steps=40, seed=5)
-    # by hand: the state goes on from step to step and starts empty in each episode
-    env = make_minigrid_env(ENV, seed=0)
-    obs, _ = env.reset(seed=5)
-    policy, lengths = Policy(net, torch.device("cpu")), []
-    for _ in range(2):
-        policy.reset()
-        length = 0
-        while length < 40:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs))
-            length += 1
-            if terminated or truncated:
-                break
-        lengths.append(length)
-        obs, _ = env.reset()
-    assert [min(length, 40) for length in result.lengths] == lengths
+    result = evaluate(env, net, episodes=2, device=torch.device("cpu"), max_steps=15, seed=5)
+    starts = np.cumsum([0, *[min(length, 15) for length in result.lengths]])[:-1]  # each episode's first call
+    assert len(calls) == sum(min(length, 15) for length in result.lengths)
+    for i, (state_in, _) in enumerate(calls):
+        if i in starts:  # a new episode starts with an empty memory
+            assert not state_in[0].any() and not state_in[1].any()
+        else:  # and otherwise goes on from the previous step's state
+            assert state_in[0] is calls[i - 1][1][0] and state_in[1] is calls[i - 1][1][1]
+    assert Policy(net, torch.device("cpu")).recurrent
 
 
 TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size", "300", "--batch-size", "8",
