@@ -189,3 +189,87 @@ def test_hidden_state_is_a_checkpoint_part(tmp_path):
     assert torch.equal(other.value[0], memory.value[0]) and torch.equal(other.value[1], memory.value[1])
     other.reset()
     assert not other.value[0].any()
+
+
+# -- a learning check: remembering a cue ------------------------------------------------------------------------
+
+class CueMaze:
+    """A T-maze in time: the first observation shows a cue (left or right), then DELAY blank ones, then the
+    decision point, where action 0 (left) or 1 (right) ends the episode with reward 1 if it matches the cue."""
+
+    DELAY = 4
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def reset(self) -> np.ndarray:
+        self.cue, self.t = int(self.rng.integers(2)), 0
+        return np.eye(3, dtype=np.float32)[self.cue]
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool]:
+        self.t += 1
+        if self.t <= self.DELAY:
+            obs = np.zeros(3, dtype=np.float32) if self.t < self.DELAY else np.eye(3, dtype=np.float32)[2]
+            return obs, 0.0, False
+        return np.zeros(3, dtype=np.float32), float(action == self.cue), True
+
+
+def train_on_the_cue_maze(memory: bool, steps: int = 2000, seed: int = 0) -> float:
+    """DRQN's update (as in algos/drqn_minigrid.py, burn-in 2) on the maze; without ``memory`` every step resets
+    the state, the same network then being memoryless. Returns the greedy success rate over 200 episodes."""
+    import copy
+
+    from dqn_core.td import dqn_loss, td_target
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    env, b = CueMaze(rng), 2
+    net = RecurrentQNetwork(2, (3,), hidden=(16,), lstm_size=16)
+    target_net = copy.deepcopy(net).requires_grad_(False)
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    rb = SequenceReplayBuffer(5000, (3,), np.float32, length=6, burn_in=b, gamma=0.9, seed=seed)
+
+    def act(obs, state, epsilon):
+        with torch.no_grad():
+            q, state = net.step(torch.from_numpy(obs).unsqueeze(0), state if memory else None)
+        return (int(rng.integers(2)) if rng.random() < epsilon else int(q.argmax())), state
+
+    obs, state = env.reset(), None
+    for step in range(steps):
+        action, state = act(obs, state, max(0.05, 1 - step / 1500))
+        next_obs, reward, done = env.step(action)
+        rb.add(obs, next_obs, action, reward, done, False)
+        obs = next_obs
+        if done:
+            obs, state = env.reset(), None
+        if step >= 200:
+            data = rb.sample(16)
+            resets = data.resets if memory else torch.ones_like(data.resets)
+            with torch.no_grad():
+                next_q = target_net.sequence(data.obs, resets=resets)[0][:, b + 1:]
+                target = td_target(data.rewards[:, b:].flatten(), data.discounts[:, b:].flatten(), next_q.flatten(0, 1))
+                _, burned = net.sequence(data.obs[:, :b], resets=resets[:, :b])
+            q = net.sequence(data.obs[:, b:-1], burned, resets=resets[:, b:-1])[0]
+            q_sa = q.gather(2, data.actions[:, b:].unsqueeze(2)).squeeze(2).flatten()
+            mask = data.mask[:, b:].flatten()
+            loss = dqn_loss(q_sa, target, "huber", weights=mask / mask.mean())
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            if step % 100 == 0:
+                target_net.load_state_dict(net.state_dict())
+    wins = 0
+    for _ in range(200):
+        obs, state, done = env.reset(), None, False
+        while not done:
+            action, state = act(obs, state, 0.0)
+            obs, reward, done = env.step(action)
+        wins += reward
+    return wins / 200
+
+
+def test_the_recurrent_update_learns_to_remember_a_cue():
+    """The same network and update with its memory on solves the maze; with the state reset every step it cannot
+    do better than a guess at the decision point."""
+    assert train_on_the_cue_maze(memory=True) >= 0.95
+    assert train_on_the_cue_maze(memory=False) <= 0.65
