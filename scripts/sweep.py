@@ -22,6 +22,11 @@ and restarts each unfinished (or failed) trial from its run folder's latest chec
 ``--resume``, not from scratch: give the trials ``--checkpoint-freq`` (and ``--save-buffer`` for
 exact continuation). On a cluster every machine needs this repository at the same path.
 
+``--variant NAME: FLAGS`` (any number of them, each quoted) adds an axis of named variants: each
+variant's flags are added to (or replace) the grid's in its trials, and the trial names start with
+``variant=NAME``. One sweep is then an ablation table, e.g.
+``--variant "base:" "no-target: --target-network-frequency 1" "mse: --loss mse"``.
+
 Before any trial starts, an unknown flag or env id is one error line. At the end a table lists
 every trial's last evaluation (the exit code is 1 if any trial failed); ``scripts/aggregate.py``
 turns the sweep folder into tables.
@@ -51,7 +56,7 @@ from dqn_core.envs import did_you_mean, unknown_env_id  # noqa: E402
 from dqn_core.errors import UsageError  # noqa: E402
 from dqn_core.run import install_one_line_errors  # noqa: E402
 
-OWN = {"--output-dir": 1, "--name": 1, "--address": 1, "--max-concurrent": 1, "--resume": 1}
+OWN = {"--output-dir": 1, "--name": 1, "--address": 1, "--max-concurrent": 1, "--resume": 1, "--variant": None}
 SET_BY_SWEEP = {"--output-dir", "--run-name", "--resume"}
 
 
@@ -75,7 +80,9 @@ def split_flags(words: list[str]) -> tuple[dict[str, list[str]], dict[str, list[
         else:
             raise UsageError(f"unexpected {word!r} before the first flag; usage: sweep.py [options] FILE --flag V ...")
     for name, values in own.items():
-        if len(values) != OWN[name]:
+        if OWN[name] is None and not values:
+            raise UsageError(f"{name} takes one or more values")
+        if OWN[name] is not None and len(values) != OWN[name]:
             raise UsageError(f"{name} takes one value, got {len(values)}")
     return own, flags, script
 
@@ -124,6 +131,10 @@ def check_env_id(env_id: str) -> None:
         from dqn_core.vizdoom import list_vizdoom_env_ids
 
         list_vizdoom_env_ids()
+    if env_id.startswith("MiniGrid-"):
+        from dqn_core.minigrid import _register
+
+        _register()
     if env_id not in gym.registry and ":" not in env_id:  # "module:Id" registers itself when gym.make imports it
         raise unknown_env_id(env_id)
 
@@ -138,6 +149,23 @@ def grid(flags: dict[str, list[str]]) -> tuple[list[dict[str, list[str]]], list[
         chosen = {**fixed, **dict(zip(axes, combo, strict=True))}
         trials.append({k: (v if isinstance(v, list) else [v]) for k, v in chosen.items()})
     return trials, list(axes)
+
+
+def parse_variants(values: list[str]) -> dict[str, dict[str, list[str]]]:
+    """``["base:", "no-target: --target-network-frequency 1"]`` -> {name: {flag: [words]}}."""
+    variants: dict[str, dict[str, list[str]]] = {}
+    for value in values:
+        name, colon, rest = value.partition(":")
+        name = name.strip()
+        if not colon or not name or any(c in name for c in " /="):
+            raise UsageError(f"--variant {value!r}: write NAME: FLAGS, e.g. 'no-target: --target-network-frequency 1'")
+        if name in variants:
+            raise UsageError(f"--variant {name} is given twice")
+        _, flags, script = split_flags(shlex.split(rest))
+        if script is not None:
+            raise UsageError(f"--variant {name}: {script!r} is not a flag")
+        variants[name] = flags
+    return variants
 
 
 def trial_name(chosen: dict[str, list[str]], axes: list[str]) -> str:
@@ -267,17 +295,24 @@ def main(words: list[str]) -> int:
     path = (Path.cwd() / script).resolve()
     if not path.is_file():
         raise UsageError(f"no training file {script}")
-    check_flags(path, flags)
+    variants = parse_variants(own.get("--variant", [])) if "--variant" in own else {"": {}}
+    for extra in variants.values():
+        check_flags(path, {**flags, **extra})
     trials, axes = grid(flags)
     name = own.get("--name", [f"{path.stem}__{int(time.time())}"])[0]
     sweep_dir = (Path(own.get("--output-dir", ["sweeps"])[0]) / name).resolve()
     if sweep_dir.exists():
         raise UsageError(f"{sweep_dir} already exists; choose another --name, or continue it with --resume")
     configs = []
-    for chosen in trials:
-        argv = [word for flag, values in chosen.items() for word in [flag, *(w for v in values for w in v.split())]]
-        configs.append({"trial": trial_name(chosen, axes), "script": str(path), "argv": argv,
-                        "runs": str(sweep_dir / "runs"), "logs": str(sweep_dir / "logs")})
+    for variant, extra in variants.items():
+        for chosen in trials:
+            chosen = {**chosen, **extra}  # a variant's flags replace the grid's
+            argv = [word for flag, values in chosen.items() for word in [flag, *(w for v in values for w in v.split())]]
+            name_of_trial = trial_name(chosen, axes)
+            if variant:
+                name_of_trial = f"variant={variant}" + ("" if name_of_trial == "run" else f"__{name_of_trial}")
+            configs.append({"trial": name_of_trial, "script": str(path), "argv": argv,
+                            "runs": str(sweep_dir / "runs"), "logs": str(sweep_dir / "logs")})
     sweep_dir.mkdir(parents=True)
     (sweep_dir / "sweep.json").write_text(json.dumps({"command": words, "trials": configs}, indent=2) + "\n")
     start_ray(own.get("--address", [None])[0])

@@ -51,6 +51,8 @@ def test_a_grid_runs_every_combination_and_reports_failures(tmp_path):
     (["--seed", "1", "2", "--learnin-rate", "1e-3"], "has no flag --learnin-rate; did you mean --learning-rate?"),
     (["--env-id", "CartPol-v1", "Acrobot-v1"], "unknown env id 'CartPol-v1'; did you mean CartPole-v1, "),
     (["--run-name", "x"], "--run-name is set by the sweep for each trial"),
+    (["--variant", "base"], "--variant 'base': write NAME: FLAGS"),
+    (["--variant", "a: --nope 1"], "has no flag --nope"),
 ])
 def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
     done = sweep("algos/dqn_cartpole.py", *args, "--output-dir", str(tmp_path), "--name", "bad", timeout=60)
@@ -135,3 +137,16 @@ def test_aggregate_reads_an_episode_extra_and_leaves_out_unfinished_runs(tmp_pat
     missing = run("scripts/aggregate.py", str(tmp_path), "--metric", "crafter_score", "--output", str(tmp_path / "x"),
                   timeout=120)
     assert missing.returncode == 2 and "no finished run folders with crafter_score" in missing.stderr
+
+
+def test_named_variants_are_one_axis_of_the_grid(tmp_path):
+    done = sweep("algos/dqn_cartpole.py", "--seed", "1", *TINY, "--variant", "base:", "huber: --loss huber",
+                 "--output-dir", str(tmp_path), "--name", "v")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    trials = {t["trial"]: t["argv"] for t in json.loads((tmp_path / "v" / "sweep.json").read_text())["trials"]}
+    assert sorted(trials) == ["variant=base", "variant=huber"]
+    assert "--loss" not in trials["variant=base"] and trials["variant=huber"][-2:] == ["--loss", "huber"]
+    table = run("scripts/aggregate.py", str(tmp_path / "v"), "--output", str(tmp_path / "agg" / "v"), timeout=120)
+    assert table.returncode == 0, table.stderr[-2000:]
+    assert '| CartPole-v1 | dqn_cartpole loss="huber" | 1 |' in table.stdout
+    assert '| CartPole-v1 | dqn_cartpole loss="mse" | 1 |' in table.stdout
