@@ -86,3 +86,19 @@ def test_short_run_reports_achievements_and_resumes(tmp_path, capsys):
     assert "the checkpoint holds no replay buffer" in out and "eval over 1 episodes" in out
     with (tmp_path / "b" / "eval_extras.csv").open() as f:
         assert [int(r["step"]) for r in csv.DictReader(f)] == [120, 240]  # the row before the checkpoint kept
+
+
+def test_rainbow_on_crafter_reports_the_score_and_resumes_with_its_priorities(tmp_path, capsys):
+    tiny = [*ATARI_TINY, "--episode-length", "25", "--eval-max-steps", "100", "--buffer-size", "300",
+            "--learning-starts", "80", "--device", "cpu", "--save-buffer"]
+    run_in_process("algos/rainbow_crafter.py", *tiny, "--output-dir", str(tmp_path), "--run-name", "a")
+    assert "Crafter score" in capsys.readouterr().out
+    model = load_checkpoint(tmp_path / "a" / "final_model.pt")
+    assert model["network"]["dueling"] and model["network"]["noisy"] and model["network"]["atoms"] == 51
+    assert model["network"]["frame_size"] == [64, 64]
+    run_in_process("algos/rainbow_crafter.py", "--resume", str(tmp_path / "a" / "checkpoints" /
+                                                              "rainbow_crafter_120_steps.pt"),
+                   "--output-dir", str(tmp_path), "--run-name", "b")
+    out = capsys.readouterr().out
+    assert "replay buffer restored (120 transitions); this env cannot be restored" in out
+    assert "crafter_score" in (tmp_path / "b" / "eval_extras.csv").read_text()

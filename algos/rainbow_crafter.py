@@ -1,0 +1,209 @@
+"""Rainbow (Hessel et al. 2018) on Crafter, the open-world stand-in for Minecraft (rainbow_atari.py's loop).
+
+The six parts, each a few lines here: Double Q-learning (the online net picks a', the target net
+values it), a dueling head, n-step returns, prioritized replay, a distributional C51 head, and noisy
+linear layers in place of epsilon-greedy exploration. Hyperparameters are the paper's for Atari
+(their frame counts divided by the 4 frames of an agent step).
+
+    python algos/rainbow_crafter.py                              # 1M steps, the Crafter paper's budget
+
+Needs the crafter extra: pip install -e ".[crafter]". Crafter's paper reports a Rainbow baseline
+(4.3 % Crafter score at 1M steps); each evaluation here reports every achievement's success rate
+and the Crafter score, and the run ends with the score over all training episodes (as dqn_crafter.py).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dqn_core.crafter import crafter_score, make_crafter_env, success_rates, summarize
+from dqn_core.evaluation import greedy_action
+from dqn_core.experiment import Experiment
+from dqn_core.networks import NatureCNN
+from dqn_core.prioritized import PrioritizedFrameReplayBuffer
+from dqn_core.run import bf16_autocast, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.schedules import linear_schedule
+from dqn_core.td import categorical_loss, categorical_target
+
+ALGO = Path(__file__).stem
+
+
+@dataclass
+class Args:
+    exp_name: str = ALGO
+    """name of this experiment (part of the run folder name; no path separators)"""
+    seed: int = 1
+    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    torch_deterministic: bool = True
+    """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
+    device: str = "auto"
+    """auto, cpu, cuda, cuda:N or mps (auto: CUDA, then MPS, then the CPU)"""
+    output_dir: str = "runs"
+    """folder that holds one sub-folder per run"""
+    run_name: str | None = None
+    """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
+    env_id: str = "dqn/Crafter-v0"
+    """the env: Crafter, registered by dqn_core.crafter (the only one this file plays)"""
+    color: bool = False
+    """keep the 64x64 frames in color (3 channels each) instead of grayscale"""
+    episode_length: int = 10_000
+    """steps after which Crafter truncates an episode, >= 1 (the benchmark's 10k)"""
+    frame_stack: int = 4
+    """frames per observation, in [1, 64]"""
+    total_timesteps: int = 1_000_000
+    """agent steps to train for, >= 1 (the Crafter benchmark's budget is 1M)"""
+    learning_rate: float = 6.25e-5
+    """Adam learning rate (the paper's 0.0000625), > 0"""
+    adam_eps: float = 1.5e-4
+    """Adam's epsilon (the paper's 1.5e-4), > 0"""
+    buffer_size: int = 100_000
+    """replay buffer capacity in transitions, >= 1 (each frame is stored once: ~4.1 KB per gray transition)"""
+    gamma: float = 0.99
+    """discount factor, in [0, 1]"""
+    target_network_frequency: int = 8_000
+    """steps between copies of the online network into the target network (the paper's 32k frames), >= 1"""
+    batch_size: int = 32
+    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
+    learning_starts: int = 20_000
+    """steps of play before the first gradient step (the paper's 80k frames), >= 0 (at least --batch-size)"""
+    train_frequency: int = 4
+    """env steps between gradient steps, >= 1"""
+    n_step: int = 3
+    """steps of reward summed before bootstrapping, in [1, 100]"""
+    per_alpha: float = 0.5
+    """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps, in [0, 1]"""
+    per_beta0: float = 0.4
+    """importance-sampling exponent at the start, raised linearly to 1 by the end of training, in [0, 1]"""
+    per_eps: float = 1e-6
+    """added to each priority so that none is 0, > 0"""
+    atoms: int = 51
+    """atoms of the return distribution (C51), in [2, 1001]"""
+    v_min: float = -10.0
+    """lowest value of the distribution's support (Crafter pays 1 per achievement, 0.1 per health point), in
+    [-1000000, 1000000]"""
+    v_max: float = 10.0
+    """highest value of the support, in [-1000000, 1000000] (and above --v-min)"""
+    noisy_sigma0: float = 0.5
+    """initial noise scale of the noisy layers, sigma = sigma0 / sqrt(fan-in), >= 0"""
+    bf16: bool = False
+    """compute the update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    max_grad_norm: float = 10.0
+    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
+    eval_freq: int = 100_000
+    """evaluate every this many steps, >= 0 (0: only at the end)"""
+    eval_episodes: int = 10
+    """full episodes (until death or --episode-length steps) per evaluation, >= 1"""
+    eval_epsilon: float = 0.0
+    """epsilon of the evaluation policy, in [0, 1] (0: greedy, with the noise-free network)"""
+    eval_max_steps: int = 10_000
+    """step cap of one evaluation episode, >= 1 (Crafter ends one at --episode-length itself; a capped episode
+    counts no achievements)"""
+    checkpoint_freq: int = 100_000
+    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    save_buffer: bool = False
+    """put the replay buffer and its priorities into the checkpoints (exact resume; ~4.1 KB per gray transition)"""
+    resume: str | None = None
+    """checkpoint to continue from; flags not given default to the values saved in it"""
+
+
+if __name__ == "__main__":
+    # Adam's state decays into denormal floats, ~14x slower on x86; set this before torch starts threads
+    torch.set_flush_denormal(True)
+    args = parse_args(Args)
+    device = pick_device(args.device, bf16=args.bf16)
+    seed_everything(args.seed, args.torch_deterministic)
+    rng = np.random.default_rng(args.seed)
+
+    def make_env(seed: int):
+        return make_crafter_env(seed, env_id=args.env_id, frame_stack=args.frame_stack, color=args.color,
+                                length=args.episode_length)
+
+    env, eval_env = make_env(args.seed), make_env(args.seed + 10_000)
+    n_actions = int(env.action_space.n)
+    frame_shape = env.observation_space.shape[1:]  # (64, 64), or (3, 64, 64) in color
+
+    q_network = NatureCNN(n_actions, in_channels=args.frame_stack * (3 if args.color else 1), dueling=True,
+                          atoms=args.atoms, v_min=args.v_min, v_max=args.v_max, noisy=True, sigma0=args.noisy_sigma0,
+                          frame_size=frame_shape[-2:], device=device)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps,
+                                 fused=fused_adam(device))
+    target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
+
+    rb = PrioritizedFrameReplayBuffer(args.buffer_size, frame_shape=frame_shape, stack=args.frame_stack,
+                                      gamma=args.gamma, n_step=args.n_step, alpha=args.per_alpha, eps=args.per_eps,
+                                      device=device, seed=args.seed)
+
+    # What a checkpoint holds; the noise of the noisy layers is part of each network's state.
+    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+             "rng": rng, "env": env, "buffer": rb}
+    # summarize: each evaluation's achievement success rates also give its Crafter score
+    run = Experiment(args, ALGO, saved, eval_env, device, summarize=summarize)
+    start_step = run.start()  # 0, or the step of --resume with every entry of `saved` restored
+    if run.env_restored:  # never for Crafter (its world cannot be captured); kept for the same shape
+        obs = run.obs
+    else:
+        obs, _ = env.reset(seed=args.seed + start_step)
+    learning_starts = args.learning_starts
+    if run.resumed and not run.buffer_restored:  # the checkpoint holds no buffer: refill it first
+        learning_starts = start_step + min(args.learning_starts, args.buffer_size)
+    batch = torch.arange(args.batch_size, device=device)
+
+    for global_step in range(start_step, args.total_timesteps):
+        # act: at random until learning starts (as DQN's epsilon = 1 start does), then greedy on the noisy online
+        # network: from there on, the noise does the exploring (a resumed run refills with its own policy)
+        if global_step < args.learning_starts:
+            action = int(rng.integers(n_actions))
+        else:
+            action = greedy_action(q_network, obs, device)
+
+        # step and store; death is terminated=True, the 10k-step limit truncated=True
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, next_obs, action, reward, terminated, truncated)
+        run.log_episode(global_step, info)  # info["episode"] carries the episode's achievements
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+        # train: one distributional TD step every train_frequency env steps
+        if global_step >= learning_starts:
+            if global_step % args.train_frequency == 0:
+                beta = linear_schedule(args.per_beta0, 1.0, args.total_timesteps, global_step)
+                data = rb.sample(args.batch_size, beta)  # n-step returns, prioritized
+                with bf16_autocast(device, args.bf16):
+                    with torch.no_grad():  # the target is a fixed distribution: no gradient flows into it
+                        next_action = q_network(data.next_obs).argmax(dim=1)  # double: the online net picks a'
+                        next_probs = target_network.log_probs(data.next_obs)[batch, next_action].exp()
+                        target = categorical_target(data.rewards, data.discounts, next_probs, q_network.support)
+                    log_probs = q_network.log_probs(data.obs)[batch, data.actions]
+                    losses = categorical_loss(log_probs, target)  # cross-entropy, one per transition
+                    loss = (data.weights * losses).mean()  # weighted: sampling was not uniform
+                rb.update_priorities(data.indices, losses.detach())
+                optimizer.zero_grad()
+                loss.backward()
+                if args.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                optimizer.step()
+                q_network.reset_noise()  # fresh noise for the next steps of acting and the next update
+                target_network.reset_noise()
+                run.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1))
+
+            # sync target: a hard copy every target_network_frequency steps
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+        # log, evaluate, checkpoint
+        run.after_step(global_step + 1, obs, 0.0)
+    run.finish()
+    # the paper's number: success rates over every training episode of the run, and their score
+    rates = success_rates(run.training_extras())
+    if rates:
+        unlocked = ", ".join(f"{name} {rate:.1f} %" for name, rate in rates.items() if rate > 0) or "none"
+        run.log.message(f"training episodes: {run.extras_episodes}; Crafter score {crafter_score(rates):.2f} %; "
+                        f"unlocked: {unlocked}")
+    env.close()
+    eval_env.close()
