@@ -58,7 +58,7 @@ class Args:
     hold_frames: int = 8
     """frames each button press is held, >= 1 (and at most --action-frames)"""
     action_frames: int = 24
-    """frames per agent step (the press, then the release until the next step), in [1, 600]"""
+    """frames per agent step: the press, then the release for the rest of them and one more, in [1, 600]"""
     start_button: bool = False
     """add Start (the menu) to the actions: D-pad, A and B otherwise"""
     max_episode_steps: int = 2048

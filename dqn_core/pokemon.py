@@ -8,8 +8,9 @@ No ROM ships with dqn and none is downloaded: users bring their own legally obta
 - ``PokemonRedEnv(rom, state=None, ...)`` (registered as ``dqn/PokemonRed-v0``): PyBoy headless
   (``window="null"``, unlimited speed, no sound, cartridge RAM in memory: nothing is written next
   to the ROM). Actions are ``Discrete`` Game Boy buttons: the D-pad, A, B, and with
-  ``start_button`` also Start. A step holds the button for ``hold_frames`` frames, releases it and
-  runs until ``action_frames`` frames have passed. The observation is the screen as 84x84 grayscale
+  ``start_button`` also Start. A step holds the button for ``hold_frames`` frames, then releases
+  it for ``action_frames - hold_frames + 1`` (at least one released frame, so that the same button
+  twice is two presses). The observation is the screen as 84x84 grayscale
   uint8 (stacked by ``FrameStack`` above it). RAM gives the player's x (0xD362), y (0xD361) and map
   (0xD35E), the badges (0xD356) and the event flags (0xD747 to 0xD886), Pokemon Red's addresses.
   Every episode starts from ``state`` (a PyBoy save state: ``PyBoy.save_state``), or from power-on
