@@ -273,23 +273,9 @@ def report(results: Any, sweep_dir: Path) -> int:
     return 1 if failed else 0
 
 
-def main(words: list[str]) -> int:
-    own, flags, script = split_flags(words)
-    try:
-        from ray import tune
-    except ImportError:
-        raise UsageError('Ray Tune is not installed; install it with: pip install -e ".[sweep]"') from None
-
-    if "--resume" in own:
-        sweep_dir = Path(own["--resume"][0]).resolve()
-        if not (sweep_dir / "sweep.json").is_file():
-            raise UsageError(f"{sweep_dir} is not a sweep folder (no sweep.json); give the folder a sweep printed")
-        spec = json.loads((sweep_dir / "sweep.json").read_text())
-        start_ray(own.get("--address", [None])[0])
-        tuner = tune.Tuner.restore(str(sweep_dir), tune.with_resources(run_trial, {"cpu": 1}),
-                                   resume_unfinished=True, restart_errored=True)
-        print(f"resuming {len(spec['trials'])} trials of {sweep_dir}")
-        return report(tuner.fit(), sweep_dir)
+def plan(own: dict[str, list[str]], flags: dict[str, list[str]], script: str | None
+         ) -> tuple[Path, Path, list[dict[str, Any]]]:
+    """The training file, the sweep folder and every trial's command, checked before anything runs."""
     if script is None:
         raise UsageError("give the training file to sweep, e.g. sweep.py algos/dqn_cartpole.py --seed 1 2 3")
     path = (Path.cwd() / script).resolve()
@@ -313,6 +299,27 @@ def main(words: list[str]) -> int:
                 name_of_trial = f"variant={variant}" + ("" if name_of_trial == "run" else f"__{name_of_trial}")
             configs.append({"trial": name_of_trial, "script": str(path), "argv": argv,
                             "runs": str(sweep_dir / "runs"), "logs": str(sweep_dir / "logs")})
+    return path, sweep_dir, configs
+
+
+def main(words: list[str]) -> int:
+    own, flags, script = split_flags(words)
+    try:
+        from ray import tune
+    except ImportError:
+        raise UsageError('Ray Tune is not installed; install it with: pip install -e ".[sweep]"') from None
+
+    if "--resume" in own:
+        sweep_dir = Path(own["--resume"][0]).resolve()
+        if not (sweep_dir / "sweep.json").is_file():
+            raise UsageError(f"{sweep_dir} is not a sweep folder (no sweep.json); give the folder a sweep printed")
+        spec = json.loads((sweep_dir / "sweep.json").read_text())
+        start_ray(own.get("--address", [None])[0])
+        tuner = tune.Tuner.restore(str(sweep_dir), tune.with_resources(run_trial, {"cpu": 1}),
+                                   resume_unfinished=True, restart_errored=True)
+        print(f"resuming {len(spec['trials'])} trials of {sweep_dir}")
+        return report(tuner.fit(), sweep_dir)
+    path, sweep_dir, configs = plan(own, flags, script)
     sweep_dir.mkdir(parents=True)
     (sweep_dir / "sweep.json").write_text(json.dumps({"command": words, "trials": configs}, indent=2) + "\n")
     start_ray(own.get("--address", [None])[0])
@@ -322,7 +329,8 @@ def main(words: list[str]) -> int:
         tune.with_resources(run_trial, {"cpu": 1}),
         param_space={"spec": tune.grid_search(configs)},  # one grid point per trial, each with its whole command
         tune_config=tune.TuneConfig(max_concurrent_trials=concurrent),
-        run_config=tune.RunConfig(name=name, storage_path=str(sweep_dir.parent), verbose=0, callbacks=[progress()]),
+        run_config=tune.RunConfig(name=sweep_dir.name, storage_path=str(sweep_dir.parent), verbose=0,
+                                  callbacks=[progress()]),
     )
     return report(tuner.fit(), sweep_dir)
 

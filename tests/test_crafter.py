@@ -67,7 +67,7 @@ def test_score_formula_by_hand():
 
 
 def test_short_run_reports_achievements_and_resumes(tmp_path, capsys):
-    run_in_process("algos/dqn_crafter.py", *ATARI_TINY, "--episode-length", "25", "--eval-max-steps", "100",
+    run_in_process("algos/dqn_crafter.py", *ATARI_TINY, "--episode-length", "60", "--eval-max-steps", "100",
                    "--device", "cpu", "--output-dir", str(tmp_path), "--run-name", "a")
     out = capsys.readouterr().out
     assert "Crafter score" in out and "training episodes:" in out
@@ -89,16 +89,17 @@ def test_short_run_reports_achievements_and_resumes(tmp_path, capsys):
 
 
 def test_rainbow_on_crafter_reports_the_score_and_resumes_with_its_priorities(tmp_path, capsys):
-    tiny = [*ATARI_TINY, "--episode-length", "25", "--eval-max-steps", "100", "--buffer-size", "300",
-            "--learning-starts", "80", "--device", "cpu", "--save-buffer"]
+    tiny = ["--total-timesteps", "120", "--learning-starts", "40", "--buffer-size", "200", "--batch-size", "8",
+            "--target-network-frequency", "50", "--eval-freq", "60", "--eval-episodes", "1", "--checkpoint-freq", "60",
+            "--episode-length", "60", "--eval-max-steps", "100", "--device", "cpu", "--save-buffer"]
     run_in_process("algos/rainbow_crafter.py", *tiny, "--output-dir", str(tmp_path), "--run-name", "a")
     assert "Crafter score" in capsys.readouterr().out
     model = load_checkpoint(tmp_path / "a" / "final_model.pt")
     assert model["network"]["dueling"] and model["network"]["noisy"] and model["network"]["atoms"] == 51
     assert model["network"]["frame_size"] == [64, 64]
     run_in_process("algos/rainbow_crafter.py", "--resume", str(tmp_path / "a" / "checkpoints" /
-                                                              "rainbow_crafter_120_steps.pt"),
+                                                              "rainbow_crafter_60_steps.pt"),
                    "--output-dir", str(tmp_path), "--run-name", "b")
     out = capsys.readouterr().out
-    assert "replay buffer restored (120 transitions); this env cannot be restored" in out
+    assert "replay buffer restored (60 transitions); this env cannot be restored" in out
     assert "crafter_score" in (tmp_path / "b" / "eval_extras.csv").read_text()

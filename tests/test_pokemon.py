@@ -245,10 +245,10 @@ def unique_positions_of_random_play(game, steps: int, episodes: int) -> float:
 
 
 def test_a_short_dqn_run_explores_clearly_more_than_random_play(game, tmp_path):
-    """A learning check: after 1,500 steps the greedy agent covers far more tiles than random buttons do."""
+    """A learning check: after 1,000 steps the greedy agent covers far more tiles than random buttons do."""
     rom, state = game
     run_in_process("algos/dqn_pokemon_red.py", "--rom", str(rom), "--state", str(state), "--hold-frames", "2",
-                   "--action-frames", "4", "--max-episode-steps", "100", "--total-timesteps", "1500",
+                   "--action-frames", "4", "--max-episode-steps", "100", "--total-timesteps", "1000",
                    "--learning-starts", "300", "--buffer-size", "2000", "--exploration-fraction", "0.5",
                    "--target-network-frequency", "200", "--train-frequency", "2", "--eval-freq", "0",
                    "--eval-episodes", "2", "--seed", "1", "--device", "cpu", "--output-dir", str(tmp_path))

@@ -272,4 +272,4 @@ def test_the_recurrent_update_learns_to_remember_a_cue():
     """The same network and update with its memory on solves the maze; with the state reset every step it cannot
     do better than a guess at the decision point."""
     assert train_on_the_cue_maze(memory=True) >= 0.95
-    assert train_on_the_cue_maze(memory=False) <= 0.65
+    assert train_on_the_cue_maze(memory=False, steps=1000) <= 0.65  # no amount of training helps it

@@ -140,13 +140,14 @@ def test_aggregate_reads_an_episode_extra_and_leaves_out_unfinished_runs(tmp_pat
 
 
 def test_named_variants_are_one_axis_of_the_grid(tmp_path):
-    done = sweep("algos/dqn_cartpole.py", "--seed", "1", *TINY, "--variant", "base:", "huber: --loss huber",
-                 "--output-dir", str(tmp_path), "--name", "v")
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    trials = {t["trial"]: t["argv"] for t in json.loads((tmp_path / "v" / "sweep.json").read_text())["trials"]}
-    assert sorted(trials) == ["variant=base", "variant=huber"]
-    assert "--loss" not in trials["variant=base"] and trials["variant=huber"][-2:] == ["--loss", "huber"]
-    table = run("scripts/aggregate.py", str(tmp_path / "v"), "--output", str(tmp_path / "agg" / "v"), timeout=120)
-    assert table.returncode == 0, table.stderr[-2000:]
-    assert '| CartPole-v1 | dqn_cartpole loss="huber" | 1 |' in table.stdout
-    assert '| CartPole-v1 | dqn_cartpole loss="mse" | 1 |' in table.stdout
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from sweep import plan, split_flags
+
+    own, flags, script = split_flags(["algos/dqn_cartpole.py", "--seed", "1", "2", "--loss", "mse", "--variant",
+                                      "base:", "huber: --loss huber --max-grad-norm 10", "--output-dir", str(tmp_path)])
+    _, _, configs = plan(own, flags, script)
+    trials = {c["trial"]: dict(zip(c["argv"][::2], c["argv"][1::2], strict=True)) for c in configs}
+    assert sorted(trials) == ["variant=base__seed=1", "variant=base__seed=2", "variant=huber__seed=1",
+                              "variant=huber__seed=2"]
+    assert trials["variant=base__seed=1"] == {"--seed": "1", "--loss": "mse"}
+    assert trials["variant=huber__seed=2"] == {"--seed": "2", "--loss": "huber", "--max-grad-norm": "10"}
