@@ -54,6 +54,7 @@ dict would pickle numpy arrays, which ``weights_only=True`` refuses.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -257,34 +258,44 @@ class _Ring:
         return self.high_water
 
     def state_dict(self) -> dict[str, Any]:
-        state: dict[str, Any] = {name: getattr(self, name)[: self._used(name)] for name in self._array_names}
-        state.update({name: int(getattr(self, name)) for name in self._scalar_names})
-        state["capacity"] = self.capacity
-        state["rng"] = self.rng.bit_generator.state
-        return state
+        return ring_state(self, self._used)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        missing = [name for name in (*self._array_names, *self._scalar_names, "capacity", "rng") if name not in state]
-        if missing:
-            raise ValueError(f"buffer state lacks {', '.join(missing)}: saved by a different kind of buffer")
-        if int(state["capacity"]) != self.capacity:
-            raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {self.capacity}")
-        for name in self._array_names:
-            theirs = state[name]
-            theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
-            mine = getattr(self, name)
-            if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
-                raise ValueError(
-                    f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
-                    f"expected {mine.dtype}{list(mine.shape)} or its first rows"
-                )
-            mine[: len(theirs)] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
-            mine[len(theirs):] = 0  # never written before the checkpoint (saved as the written part only)
-        for name in self._scalar_names:
-            setattr(self, name, int(state[name]))
+        load_ring_state(self, state)
         self.high_water = len(state["actions"])
-        self.rng.bit_generator.state = state["rng"]
         self.pending = self._count_pending()
+
+
+def ring_state(buffer: Any, used: Callable[[str], int]) -> dict[str, Any]:
+    """A ring buffer's state: the first ``used(name)`` rows of each array in ``buffer._array_names`` (the part
+    written so far), its ``_scalar_names``, its capacity and its random generator's state."""
+    state: dict[str, Any] = {name: getattr(buffer, name)[: used(name)] for name in buffer._array_names}
+    state.update({name: int(getattr(buffer, name)) for name in buffer._scalar_names})
+    state["capacity"] = buffer.capacity
+    state["rng"] = buffer.rng.bit_generator.state
+    return state
+
+
+def load_ring_state(buffer: Any, state: dict[str, Any]) -> None:
+    """Puts ``ring_state``'s arrays (numpy, or the tensors a checkpoint holds) and numbers back into ``buffer``; rows
+    not saved become zeros. ValueError for a state of another kind of buffer, capacity, shape or dtype."""
+    missing = [n for n in (*buffer._array_names, *buffer._scalar_names, "capacity", "rng") if n not in state]
+    if missing:
+        raise ValueError(f"buffer state lacks {', '.join(missing)}: saved by a different kind of buffer")
+    if int(state["capacity"]) != buffer.capacity:
+        raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {buffer.capacity}")
+    for name in buffer._array_names:
+        theirs = state[name]
+        theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
+        mine = getattr(buffer, name)
+        if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
+            raise ValueError(f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
+                             f"expected {mine.dtype}{list(mine.shape)} or its first rows")
+        mine[: len(theirs)] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
+        mine[len(theirs):] = 0  # never written before the checkpoint (saved as the written part only)
+    for name in buffer._scalar_names:
+        setattr(buffer, name, int(state[name]))
+    buffer.rng.bit_generator.state = state["rng"]
 
 
 class ReplayBuffer(_Ring):

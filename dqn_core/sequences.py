@@ -40,7 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from dqn_core.buffers import check_memory
+from dqn_core.buffers import check_memory, load_ring_state, ring_state
 
 
 class SequenceBatch(NamedTuple):
@@ -163,27 +163,7 @@ class SequenceReplayBuffer:
 
     def state_dict(self) -> dict[str, Any]:
         # before the ring has gone round once, only the slots written so far (the rest are zeros on load)
-        state: dict[str, Any] = {name: getattr(self, name)[: self.stored] for name in self._array_names}
-        state.update({name: int(getattr(self, name)) for name in self._scalar_names})
-        state["capacity"] = self.capacity
-        state["rng"] = self.rng.bit_generator.state
-        return state
+        return ring_state(self, lambda name: self.stored)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        missing = [name for name in (*self._array_names, *self._scalar_names, "capacity", "rng") if name not in state]
-        if missing:
-            raise ValueError(f"buffer state lacks {', '.join(missing)}: saved by a different kind of buffer")
-        if int(state["capacity"]) != self.capacity:
-            raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {self.capacity}")
-        for name in self._array_names:
-            theirs = state[name]
-            theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
-            mine = getattr(self, name)
-            if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
-                raise ValueError(f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
-                                 f"expected {mine.dtype}{list(mine.shape)} or its first rows")
-            mine[: len(theirs)] = theirs
-            mine[len(theirs):] = 0
-        for name in self._scalar_names:
-            setattr(self, name, int(state[name]))
-        self.rng.bit_generator.state = state["rng"]
+        load_ring_state(self, state)
