@@ -52,9 +52,14 @@ class EvalResult(NamedTuple):
         return float(np.mean(self.lengths))
 
 
+def _one(obs: np.ndarray, device: torch.device) -> torch.Tensor:
+    """One observation as a batch of one, without a copy on the CPU."""
+    return torch.from_numpy(np.asarray(obs)).to(device).unsqueeze(0)
+
+
 def greedy_action(q_network: torch.nn.Module, obs: np.ndarray, device: torch.device) -> int:
     with torch.no_grad():
-        q_values = q_network(torch.from_numpy(np.asarray(obs)).to(device).unsqueeze(0))
+        q_values = q_network(_one(obs, device))
     return int(q_values.argmax(dim=1).item())
 
 
@@ -72,7 +77,7 @@ class Policy:
     def q_values(self, obs: np.ndarray) -> torch.Tensor:
         """``(n_actions,)`` for one observation; a recurrent network's state moves one step on."""
         with torch.no_grad():
-            batch = torch.from_numpy(np.asarray(obs)).to(self.device).unsqueeze(0)
+            batch = _one(obs, self.device)
             if self.recurrent:
                 q, self.state = self.q_network.step(batch, self.state)
             else:
@@ -106,11 +111,10 @@ def evaluate(
     for _ in range(episodes):
         policy.reset()  # a new game: a recurrent network starts with an empty memory
         for _ in range(max_steps):
-            q_values = policy.q_values(obs)  # also before a random action: a recurrent memory sees every observation
-            if rng.random() < epsilon:
-                action = int(rng.integers(env.action_space.n))
-            else:
-                action = int(q_values.argmax().item())
+            explore = rng.random() < epsilon
+            # a recurrent memory must see every observation, also before a random action; others need no forward
+            q_values = policy.q_values(obs) if policy.recurrent or not explore else None
+            action = int(rng.integers(env.action_space.n)) if explore else int(q_values.argmax().item())
             obs, _, terminated, truncated, info = env.step(action)
             if "episode" in info:
                 break
