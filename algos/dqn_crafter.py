@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from dqn_core.buffers import FrameReplayBuffer
-from dqn_core.crafter import crafter_score, make_crafter_env, success_rates, summarize
+from dqn_core.crafter import make_crafter_env, summarize, training_summary
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
@@ -177,10 +177,8 @@ if __name__ == "__main__":
         run.after_step(global_step + 1, obs, epsilon)
     run.finish()
     # the paper's number: success rates over every training episode of the run, and their score
-    rates = success_rates(run.training_extras())
-    if rates:
-        unlocked = ", ".join(f"{name} {rate:.1f} %" for name, rate in rates.items() if rate > 0) or "none"
-        run.log.message(f"training episodes: {run.extras_episodes}; Crafter score {crafter_score(rates):.2f} %; "
-                        f"unlocked: {unlocked}")
+    summary = training_summary(run.training_extras(), run.extras_episodes)
+    if summary:
+        run.log.message(summary)
     env.close()
     eval_env.close()

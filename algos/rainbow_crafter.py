@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dqn_core.crafter import crafter_score, make_crafter_env, success_rates, summarize
+from dqn_core.crafter import make_crafter_env, summarize, training_summary
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
@@ -200,10 +200,8 @@ if __name__ == "__main__":
         run.after_step(global_step + 1, obs, 0.0)
     run.finish()
     # the paper's number: success rates over every training episode of the run, and their score
-    rates = success_rates(run.training_extras())
-    if rates:
-        unlocked = ", ".join(f"{name} {rate:.1f} %" for name, rate in rates.items() if rate > 0) or "none"
-        run.log.message(f"training episodes: {run.extras_episodes}; Crafter score {crafter_score(rates):.2f} %; "
-                        f"unlocked: {unlocked}")
+    summary = training_summary(run.training_extras(), run.extras_episodes)
+    if summary:
+        run.log.message(summary)
     env.close()
     eval_env.close()

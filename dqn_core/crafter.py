@@ -20,6 +20,8 @@ diamonds) and 22 achievements; it is our runnable stand-in for MineRL and MineDo
   achievements' success rates ``s_i`` in percent: 0 when nothing is ever unlocked, 100 when all
   are unlocked in every episode. ``summarize(means)`` turns the mean 0/1 extras of some episodes
   into ``{"crafter_score": ...}`` (for ``Experiment(summarize=...)``).
+- ``training_summary(means, episodes)``: the line a run ends with: the score and the achievements
+  unlocked over all its training episodes (the paper's number), or None without episodes.
 - ``model_env(env_id, trained, network, seed, render_mode)``: the env a trained model plays, from
   the args it was trained with (``dqn_core.experiment.env_for_model``).
 
@@ -139,6 +141,15 @@ def crafter_score(success_rates: dict[str, float] | list[float]) -> float:
 def success_rates(means: dict[str, Any]) -> dict[str, float]:
     """``{name: percent}`` from the mean 0/1 ``achievement_<name>`` extras of some episodes."""
     return {k[len(PREFIX):]: 100.0 * float(v) for k, v in means.items() if k.startswith(PREFIX)}
+
+
+def training_summary(means: dict[str, float], episodes: int) -> str | None:
+    """'training episodes: N; Crafter score S %; unlocked: ...' from ``Experiment.training_extras()``."""
+    rates = success_rates(means)
+    if not rates:
+        return None
+    unlocked = ", ".join(f"{name} {rate:.1f} %" for name, rate in rates.items() if rate > 0) or "none"
+    return f"training episodes: {episodes}; Crafter score {crafter_score(rates):.2f} %; unlocked: {unlocked}"
 
 
 def summarize(means: dict[str, float]) -> dict[str, float]:

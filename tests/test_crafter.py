@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.crafter import CrafterEnv, achievements, crafter_score, make_crafter_env, success_rates, summarize
+from dqn_core.crafter import (CrafterEnv, achievements, crafter_score, make_crafter_env, success_rates, summarize,
+                              training_summary)
 from tests.helpers import ATARI_TINY, run_in_process
 
 
@@ -64,6 +65,10 @@ def test_score_formula_by_hand():
     means = {"achievement_collect_wood": 0.5, "achievement_wake_up": 1.0, "other": 3.0}
     assert success_rates(means) == {"collect_wood": 50.0, "wake_up": 100.0}
     assert summarize(means) == {"crafter_score": pytest.approx(math.sqrt(51 * 101) - 1)}
+    line = training_summary(means, 7)
+    assert line == (f"training episodes: 7; Crafter score {math.sqrt(51 * 101) - 1:.2f} %; "
+                    "unlocked: collect_wood 50.0 %, wake_up 100.0 %")
+    assert training_summary({"other": 1.0}, 3) is None
 
 
 def test_short_run_reports_achievements_and_resumes(tmp_path, capsys):
