@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.crafter import (CrafterEnv, achievements, crafter_score, make_crafter_env, success_rates, summarize,
-                              training_summary)
+from dqn_core.crafter import (
+    CrafterEnv,
+    achievements,
+    crafter_score,
+    make_crafter_env,
+    success_rates,
+    summarize,
+    training_summary,
+)
 from tests.helpers import ATARI_TINY, run_in_process
 
 
