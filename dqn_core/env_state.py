@@ -83,8 +83,8 @@ def env_state(env: gym.Env) -> dict[str, Any]:
     if hasattr(base, "ale"):
         emulator = base.ale.cloneState(include_rng=True).serialize()
         state["ale"] = np.frombuffer(emulator, dtype=np.uint8).copy()
-    elif _capturer(env) is not None:
-        state["captured"] = _capturer(env).capture_state()
+    elif (capturer := _capturer(env)) is not None:
+        state["captured"] = capturer.capture_state()
     else:
         state["base"] = _plain_attributes(base)
     return state
