@@ -18,8 +18,9 @@ What each layer guarantees:
   truncated=True``; ``info["timeout"]`` says which happened.
 - ``ButtonActions(env, actions)``: ``Discrete(len(actions))`` over a chosen list of button presses,
   not every combination of buttons. Each action is a button name or names joined by ``+``
-  (``"MOVE_FORWARD+TURN_LEFT"``); the default is each of the scenario's buttons alone. An unknown
-  name is one error line listing the scenario's buttons. ``meanings`` holds the names.
+  (``"MOVE_FORWARD+TURN_LEFT"``), or ``"NOOP"`` for none; the default is each of the scenario's
+  buttons alone. An unknown name is one error line listing the scenario's buttons. ``meanings``
+  holds the names.
 - ``DoomScreen(env, size=(84, 84))``: the observation dict's ``"screen"`` -> grayscale ->
   ``(height, width)`` uint8 (``(30, 45)`` is what ViZDoom's own PyTorch example uses). The step
   that ends an episode has no screen (ViZDoom returns zeros there): the layer returns the last
@@ -94,12 +95,14 @@ class ButtonActions(gym.ActionWrapper, RecordConstructorArgs):
         self.meanings = actions
         self._presses = np.zeros((len(actions), len(buttons)), dtype=np.int8)
         for i, action in enumerate(actions):
+            if action == "NOOP":  # no button pressed: a row of zeros
+                continue
             for name in action.split("+"):
                 if name not in buttons:
                     close = did_you_mean(name, buttons)
                     hint = f"did you mean {close}? " if close else ""
                     raise UsageError(f"unknown button {name!r} in action {action!r}; {hint}this scenario has "
-                                     f"{', '.join(buttons)} (join buttons pressed together with +)")
+                                     f"{', '.join(buttons)} (join buttons pressed together with +; NOOP presses none)")
                 self._presses[i, buttons.index(name)] = 1
         self.action_space = spaces.Discrete(len(actions))
 

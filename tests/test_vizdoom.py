@@ -45,10 +45,11 @@ def test_action_set_is_chosen_buttons_not_all_combinations():
     layer = next(w for w in wrapper_chain(env) if isinstance(w, ButtonActions))
     assert env.action_space == gym.spaces.Discrete(3) and layer.meanings == ["MOVE_LEFT", "MOVE_RIGHT", "ATTACK"]
     env.close()
-    env = make_vizdoom_env("VizdoomBasic-v1", actions=["ATTACK", "MOVE_LEFT+ATTACK"])
+    env = make_vizdoom_env("VizdoomBasic-v1", actions=["ATTACK", "MOVE_LEFT+ATTACK", "NOOP"])
     layer = next(w for w in wrapper_chain(env) if isinstance(w, ButtonActions))
-    assert env.action_space == gym.spaces.Discrete(2)
+    assert env.action_space == gym.spaces.Discrete(3)
     assert layer.action(0).tolist() == [0, 0, 1] and layer.action(1).tolist() == [1, 0, 1]
+    assert layer.action(2).tolist() == [0, 0, 0]
     env.close()
     with pytest.raises(UsageError, match="unknown button 'ATTAK'.*did you mean ATTACK.*MOVE_LEFT, MOVE_RIGHT, ATTACK"):
         make_vizdoom_env("VizdoomBasic-v1", actions=["ATTAK"])
