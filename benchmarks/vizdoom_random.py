@@ -37,6 +37,26 @@ class Args:
     """results file name (benchmarks/results/<name>.json)"""
 
 
+def random_returns(env_id: str, frame_skip: int, episodes: int, seed: int) -> dict:
+    """Whole episodes of uniform random actions; the row this script prints for one scenario."""
+    env = make_vizdoom_env(env_id, seed=seed, frame_skip=frame_skip)
+    rng = np.random.default_rng(seed)
+    returns, lengths = [], []
+    start = time.time()
+    env.reset(seed=seed)
+    while len(returns) < episodes:
+        _, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+        if "episode" in info:
+            returns.append(info["episode"]["r"])
+            lengths.append(info["episode"]["l"])
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    return {"env_id": env_id, "frame_skip": frame_skip, "mean_return": float(np.mean(returns)),
+            "std_return": float(np.std(returns)), "episodes": len(returns), "mean_length": float(np.mean(lengths)),
+            "wall_s": round(time.time() - start, 1)}
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     rows = []
@@ -44,22 +64,7 @@ if __name__ == "__main__":
           "|---|---|---|---|---|")
     for item in args.scenarios:
         env_id, _, skip = item.partition(":")
-        env = make_vizdoom_env(env_id, seed=args.seed, frame_skip=int(skip or 4))
-        rng = np.random.default_rng(args.seed)
-        returns, lengths = [], []
-        start = time.time()
-        env.reset(seed=args.seed)
-        while len(returns) < args.episodes:
-            _, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
-            if "episode" in info:
-                returns.append(info["episode"]["r"])
-                lengths.append(info["episode"]["l"])
-            if terminated or truncated:
-                env.reset()
-        env.close()
-        row = {"env_id": env_id, "frame_skip": int(skip or 4), "mean_return": float(np.mean(returns)),
-               "std_return": float(np.std(returns)), "episodes": len(returns), "mean_length": float(np.mean(lengths)),
-               "wall_s": round(time.time() - start, 1)}
+        row = random_returns(env_id, int(skip or 4), args.episodes, args.seed)
         rows.append(row)
         print(f"| {env_id} | {row['frame_skip']} | {row['mean_return']:.2f} +- {row['std_return']:.2f} | "
               f"{row['episodes']} | {row['mean_length']:.1f} |", flush=True)

@@ -1,0 +1,120 @@
+"""A trained ViZDoom scenario, seed by seed: its learning curve, a fresh test, and a test on a sibling scenario.
+
+    python benchmarks/vizdoom_scenarios.py --runs ~/dqn_runs/vizdoom/defend_seed1 ~/dqn_runs/vizdoom/defend_seed2 \
+        --transfer VizdoomDefendLine-v1 --name vizdoom_defend_center
+
+Nothing is trained here. For each run folder of ``algos/dqn_vizdoom.py`` (one per seed) it reads the
+greedy evaluations of ``eval.csv``, then plays its ``final_model.pt`` greedily for ``--episodes``
+whole episodes on new seeds: on the scenario it was trained on, and on ``--transfer``, a scenario
+with the same buttons that the agent never saw (the source document's "scenario overfitting" row).
+A random policy plays both as well. Writes ``benchmarks/results/<name>.json`` and a curve
+``benchmarks/results/<name>.png`` (mean +- std over the seeds' evaluations, the random row dashed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from classic_control import machine  # noqa: E402
+from vizdoom_random import random_returns  # noqa: E402
+
+from dqn_core.evaluation import evaluate  # noqa: E402
+from dqn_core.experiment import env_for_model, load_model  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+@dataclass
+class Args:
+    runs: list[str] = field(default_factory=list)
+    """run folders of algos/dqn_vizdoom.py on one scenario, one per seed"""
+    transfer: str | None = None
+    """a scenario with the same buttons to test the trained models on (None: none)"""
+    episodes: int = 50
+    """whole episodes per test, >= 1"""
+    seed: int = 50_000
+    """seed of the tests' games (training used seeds 1, 2, ...; its own evaluations seed + 10,000)"""
+    name: str = "vizdoom_scenario"
+    """results file name (benchmarks/results/<name>.json and .png)"""
+
+
+def read_run(folder: Path) -> dict:
+    with (folder / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    config = json.loads((folder / "config.json").read_text())
+    return {"run": folder.name, "seed": config["seed"], "env_id": config["env_id"],
+            "frame_skip": config["frame_skip"], "steps": [int(r["step"]) for r in rows],
+            "mean": [float(r["mean_return"]) for r in rows], "std": [float(r["std_return"]) for r in rows]}
+
+
+def test(model: Path, env_id: str, episodes: int, seed: int) -> dict:
+    cpu = torch.device("cpu")
+    q_network, saved = load_model(model, cpu)
+    env = env_for_model(model, saved, env_id, seed=seed)
+    result = evaluate(env, q_network, episodes, cpu, seed=seed)
+    env.close()
+    return {"env_id": env_id, "mean_return": float(np.mean(result.returns)),
+            "std_return": float(np.std(result.returns)), "mean_length": float(np.mean(result.lengths)),
+            "episodes": episodes}
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    if not args.runs:
+        sys.exit("give the run folders with --runs")
+    runs = [read_run(Path(p).expanduser()) for p in args.runs]
+    env_id, frame_skip = runs[0]["env_id"], runs[0]["frame_skip"]
+    scenarios = [env_id] + ([args.transfer] if args.transfer else [])
+    for run, folder in zip(runs, args.runs, strict=True):
+        model = Path(folder).expanduser() / "final_model.pt"
+        run["tests"] = [test(model, s, args.episodes, args.seed) for s in scenarios]
+    random_rows = [random_returns(s, frame_skip, args.episodes, args.seed) for s in scenarios]
+
+    print(f"| {env_id} | " + " | ".join(f"{s} steps" for s in runs[0]["steps"]) + " |")
+    print("|---|" + "---|" * len(runs[0]["steps"]))
+    for r in runs:
+        print(f"| seed {r['seed']} | " + " | ".join(f"{m:.1f} +- {s:.1f}" for m, s in zip(r["mean"], r["std"],
+                                                                                         strict=True)) + " |")
+    print(f"\n| test ({args.episodes} episodes, seed {args.seed}) | " + " | ".join(scenarios) + " |")
+    print("|---|" + "---|" * len(scenarios))
+    for r in runs:
+        print(f"| trained, seed {r['seed']} | " + " | ".join(
+            f"{t['mean_return']:.2f} +- {t['std_return']:.2f}" for t in r["tests"]) + " |")
+    print("| random | " + " | ".join(f"{t['mean_return']:.2f} +- {t['std_return']:.2f}" for t in random_rows) + " |")
+
+    out = RESULTS / f"{args.name}.json"
+    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "runs": runs,
+                               "random": random_rows}, indent=2) + "\n")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        sys.exit('the plot needs matplotlib: pip install -e ".[plot]"')
+    steps = runs[0]["steps"]
+    means = np.array([r["mean"] for r in runs])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(steps, means.mean(axis=0), marker="o", color="C0", label=f"dqn_vizdoom.py, mean of {len(runs)} seeds")
+    ax.fill_between(steps, means.mean(axis=0) - means.std(axis=0), means.mean(axis=0) + means.std(axis=0),
+                    color="C0", alpha=0.2)
+    for r in runs:
+        ax.plot(r["steps"], r["mean"], color="C0", alpha=0.4, linewidth=0.8)
+    ax.axhline(random_rows[0]["mean_return"], color="gray", linestyle="--", label="random actions")
+    ax.set_xlabel(f"agent steps ({frame_skip} tics each)")
+    ax.set_ylabel("greedy eval return")
+    ax.set_title(env_id)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"), dpi=110)
+    print(f"wrote {out} and {out.with_suffix('.png')}")
