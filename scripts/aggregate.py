@@ -8,7 +8,8 @@ Every folder under the given paths that holds ``config.json``, ``eval.csv`` and 
 ``mean_return`` from ``eval.csv``, or an episode extra from ``eval_extras.csv`` (``success`` on
 MiniGrid, ``crafter_score``, ``unique_positions``). Runs whose
 settings differ only in ``--seed`` (and in where they were written) form one group; a group is named
-by its training file and by the settings that differ between groups. For each (group, env) the
+by its training file and by the settings that differ between groups, or by its ``--variant`` name
+when the runs are trials of a sweep with variants. For each (group, env) the
 final greedy evaluations of the runs give: their mean +- std, their interquartile mean (IQM: the
 mean of the middle 50 %, Agarwal et al. 2021) and a 95 % percentile-bootstrap confidence interval of
 the IQM (``--resamples`` resamples of the runs). Writes ``<output>.csv`` and ``<output>.md``, and
@@ -87,13 +88,27 @@ def bootstrap(values: np.ndarray, statistic, resamples: int, rng: np.random.Gene
     return float(low), float(high)
 
 
+def variant_of(folder: Path) -> str | None:
+    """The --variant name of a sweep trial's run folder (``runs/variant=NAME__seed=1``), or None."""
+    for part in (folder.name, *(p.name for p in folder.parents)):
+        if part.startswith("variant="):
+            return part.split("__")[0]
+    return None
+
+
 def group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
-    """(label, env id) -> runs: the runs of one file on one env, split by the settings that differ among them."""
+    """(label, env id) -> runs: the runs of one file on one env, split by their sweep variant if they have one,
+    else by the settings that differ among them."""
     buckets: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for run in runs:
         buckets[(run["config"].get("exp_name", "?"), run["config"].get("env_id", "?"))].append(run)
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for (name, env_id), members in buckets.items():
+        variants = [variant_of(r["folder"]) for r in members]
+        if all(variants):  # a named ablation: its names say what differs
+            for run, variant in zip(members, variants, strict=True):
+                groups[(f"{name} {variant}", env_id)].append(run)
+            continue
         settings = [{k: json.dumps(v) for k, v in r["config"].items() if k not in IGNORED} for r in members]
         differing = sorted({k for s in settings for k in s if len({t.get(k) for t in settings}) > 1})
         for run, setting in zip(members, settings, strict=True):

@@ -151,3 +151,20 @@ def test_named_variants_are_one_axis_of_the_grid(tmp_path):
                               "variant=huber__seed=2"]
     assert trials["variant=base__seed=1"] == {"--seed": "1", "--loss": "mse"}
     assert trials["variant=huber__seed=2"] == {"--seed": "2", "--loss": "huber", "--max-grad-norm": "10"}
+
+
+def test_aggregate_names_a_sweeps_groups_by_their_variant(tmp_path):
+    import json
+
+    for variant, seed, final in (("base", 1, 100.0), ("base", 2, 200.0), ("mse", 1, 50.0), ("mse", 2, 70.0)):
+        folder = tmp_path / "runs" / f"variant={variant}__seed={seed}"
+        folder.mkdir(parents=True)
+        loss = "mse" if variant == "mse" else "huber"
+        (folder / "config.json").write_text(json.dumps({"exp_name": "dqn_cartpole", "env_id": "CartPole-v1",
+                                                        "seed": seed, "loss": loss}))
+        (folder / "eval.csv").write_text(f"step,mean_return,std_return,mean_length,episodes\n500,{final},0,5,10\n")
+        (folder / "final_model.pt").write_bytes(b"")
+    done = run("scripts/aggregate.py", str(tmp_path), "--output", str(tmp_path / "agg" / "t"), timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "| CartPole-v1 | dqn_cartpole variant=base | 2 | 500 | 150.00 +- 50.00 |" in done.stdout
+    assert "| CartPole-v1 | dqn_cartpole variant=mse | 2 | 500 | 60.00 +- 10.00 |" in done.stdout
