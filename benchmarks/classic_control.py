@@ -64,6 +64,18 @@ def machine() -> dict[str, str]:
             "date": time.strftime("%Y-%m-%d")}
 
 
+def pyplot():
+    """matplotlib's pyplot without a display, or one line naming the extra that installs it."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        sys.exit('the plot needs matplotlib: pip install -e ".[plot]"')
+    return plt
+
+
 def one_run(args: Args, env_id: str, algo: str, seed: int) -> dict:
     run_name = f"{args.name}__{env_id.replace('/', '-')}__{algo}__{seed}"
     cmd = [sys.executable, f"algos/{algo}.py", "--env-id", env_id, "--seed", str(seed),

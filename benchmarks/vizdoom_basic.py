@@ -28,7 +28,7 @@ import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from classic_control import machine  # noqa: E402
+from classic_control import machine, pyplot  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -74,13 +74,7 @@ if __name__ == "__main__":
     out = RESULTS / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "ours": ours,
                                "official": official}, indent=2) + "\n")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        sys.exit('the plot needs matplotlib: pip install -e ".[plot]"')
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for runs, label, color in ((ours, "ours: dqn_vizdoom.py", "C0"), (official, "ViZDoom's example", "C1")):
         for i, r in enumerate(runs):

@@ -24,7 +24,7 @@ import torch
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from classic_control import machine  # noqa: E402
+from classic_control import machine, pyplot  # noqa: E402
 from vizdoom_random import random_returns  # noqa: E402
 
 from dqn_core.evaluation import evaluate  # noqa: E402
@@ -94,13 +94,7 @@ if __name__ == "__main__":
     out = RESULTS / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "runs": runs,
                                "random": random_rows}, indent=2) + "\n")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        sys.exit('the plot needs matplotlib: pip install -e ".[plot]"')
+    plt = pyplot()
     steps = runs[0]["steps"]
     means = np.array([r["mean"] for r in runs])
     fig, ax = plt.subplots(figsize=(6, 4))
