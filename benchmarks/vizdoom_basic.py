@@ -39,6 +39,8 @@ class Args:
     """run folders of algos/dqn_vizdoom.py, one per seed"""
     official: list[str] = field(default_factory=list)
     """the official example's per-epoch JSONL results, one file per seed"""
+    label: str = "ours: dqn_vizdoom.py"
+    """legend label of the --ours runs"""
     name: str = "vizdoom_basic"
     """results file name (benchmarks/results/<name>.json and .png)"""
 
@@ -76,7 +78,7 @@ if __name__ == "__main__":
                                "official": official}, indent=2) + "\n")
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
-    for runs, label, color in ((ours, "ours: dqn_vizdoom.py", "C0"), (official, "ViZDoom's example", "C1")):
+    for runs, label, color in ((ours, args.label, "C0"), (official, "ViZDoom's example", "C1")):
         for i, r in enumerate(runs):
             ax.errorbar(r["steps"], r["mean"], yerr=r["std"], color=color, alpha=0.8, capsize=2,
                         marker="o", linestyle="-" if i == 0 else "--", label=f"{label}, seed {i + 1}")
