@@ -4,7 +4,7 @@
         --transfer VizdoomDefendLine-v1 --name vizdoom_defend_center
 
 Nothing is trained here. For each run folder of ``algos/dqn_vizdoom.py`` (one per seed) it reads the
-greedy evaluations of ``eval.csv``, then plays its ``final_model.pt`` greedily for ``--episodes``
+greedy evaluations of ``eval.csv``, then plays its ``final_model.pt`` (``--model-file``) greedily for ``--episodes``
 whole episodes on new seeds: on the scenario it was trained on, and on ``--transfer``, a scenario
 with the same buttons that the agent never saw (the source document's "scenario overfitting" row).
 A random policy plays both as well. Writes ``benchmarks/results/<name>.json`` and a curve
@@ -19,6 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 import tyro
@@ -43,6 +44,8 @@ class Args:
     """whole episodes per test, >= 1"""
     seed: int = 50_000
     """seed of the tests' games (training used seeds 1, 2, ...; its own evaluations seed + 10,000)"""
+    model_file: str = "final_model.pt"
+    """which model of each run folder to test (best_model/best_model.pt: the best evaluation's)"""
     name: str = "vizdoom_scenario"
     """results file name (benchmarks/results/<name>.json and .png)"""
 
@@ -56,15 +59,30 @@ def read_run(folder: Path) -> dict:
             "mean": [float(r["mean_return"]) for r in rows], "std": [float(r["std_return"]) for r in rows]}
 
 
+class CountActions(gym.Wrapper):
+    """Counts the actions played, to show what a greedy policy does (a turn in place, say)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.counts = np.zeros(env.action_space.n, dtype=np.int64)
+
+    def step(self, action):
+        self.counts[int(action)] += 1
+        return self.env.step(action)
+
+
 def test(model: Path, env_id: str, episodes: int, seed: int) -> dict:
     cpu = torch.device("cpu")
     q_network, saved = load_model(model, cpu)
-    env = env_for_model(model, saved, env_id, seed=seed)
+    env = CountActions(env_for_model(model, saved, env_id, seed=seed))
     result = evaluate(env, q_network, episodes, cpu, seed=seed)
     env.close()
+    meanings = env.unwrapped.game.get_available_buttons()
+    actions = saved["args"].get("actions") or [b.name for b in meanings]
+    share = {a: round(float(c / env.counts.sum()), 3) for a, c in zip(actions, env.counts, strict=True)}
     return {"env_id": env_id, "mean_return": float(np.mean(result.returns)),
             "std_return": float(np.std(result.returns)), "mean_length": float(np.mean(result.lengths)),
-            "episodes": episodes}
+            "episodes": episodes, "action_share": share}
 
 
 if __name__ == "__main__":
@@ -75,7 +93,7 @@ if __name__ == "__main__":
     env_id, frame_skip = runs[0]["env_id"], runs[0]["frame_skip"]
     scenarios = [env_id] + ([args.transfer] if args.transfer else [])
     for run, folder in zip(runs, args.runs, strict=True):
-        model = Path(folder).expanduser() / "final_model.pt"
+        model = Path(folder).expanduser() / args.model_file
         run["tests"] = [test(model, s, args.episodes, args.seed) for s in scenarios]
     random_rows = [random_returns(s, frame_skip, args.episodes, args.seed) for s in scenarios]
 
@@ -87,8 +105,8 @@ if __name__ == "__main__":
     print(f"\n| test ({args.episodes} episodes, seed {args.seed}) | " + " | ".join(scenarios) + " |")
     print("|---|" + "---|" * len(scenarios))
     for r in runs:
-        print(f"| trained, seed {r['seed']} | " + " | ".join(
-            f"{t['mean_return']:.2f} +- {t['std_return']:.2f}" for t in r["tests"]) + " |")
+        cells = [f"{t['mean_return']:.2f} +- {t['std_return']:.2f} (actions {t['action_share']})" for t in r["tests"]]
+        print(f"| trained, seed {r['seed']} | " + " | ".join(cells) + " |")
     print("| random | " + " | ".join(f"{t['mean_return']:.2f} +- {t['std_return']:.2f}" for t in random_rows) + " |")
 
     out = RESULTS / f"{args.name}.json"
