@@ -8,7 +8,8 @@ Every folder under the given paths that holds ``config.json``, ``eval.csv`` and 
 ``mean_return`` from ``eval.csv``, or an episode extra from ``eval_extras.csv`` (``success`` on
 MiniGrid, ``crafter_score``, ``unique_positions``). Runs whose
 settings differ only in ``--seed`` (and in where they were written) form one group; a group is named
-by its training file and by the settings that differ between groups, or by its ``--variant`` name
+by its training file and by the settings that differ between groups (a setting missing from some
+runs' configs, written before that flag existed, does not count), or by its ``--variant`` name
 when the runs are trials of a sweep with variants. For each (group, env) the
 final greedy evaluations of the runs give: their mean +- std, their interquartile mean (IQM: the
 mean of the middle 50 %, Agarwal et al. 2021) and a 95 % percentile-bootstrap confidence interval of
@@ -110,7 +111,9 @@ def group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
                 groups[(f"{name} {variant}", env_id)].append(run)
             continue
         settings = [{k: json.dumps(v) for k, v in r["config"].items() if k not in IGNORED} for r in members]
-        differing = sorted({k for s in settings for k in s if len({t.get(k) for t in settings}) > 1})
+        # a setting that some runs' configs lack (written before the flag existed) does not split a group
+        shared = set.intersection(*(set(t) for t in settings))
+        differing = sorted(k for k in shared if len({t[k] for t in settings}) > 1)
         for run, setting in zip(members, settings, strict=True):
             label = " ".join([name] + [f"{k}={setting.get(k)}" for k in differing])
             groups[(label, env_id)].append(run)

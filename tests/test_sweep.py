@@ -168,3 +168,18 @@ def test_aggregate_names_a_sweeps_groups_by_their_variant(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "| CartPole-v1 | dqn_cartpole variant=base | 2 | 500 | 150.00 +- 50.00 |" in done.stdout
     assert "| CartPole-v1 | dqn_cartpole variant=mse | 2 | 500 | 60.00 +- 10.00 |" in done.stdout
+
+
+def test_aggregate_does_not_split_a_group_on_a_setting_older_runs_lack(tmp_path):
+    import json
+
+    for seed, config in ((1, {"max_grad_norm": 0.0}), (2, {}), (3, {"max_grad_norm": 0.0})):
+        folder = tmp_path / f"run{seed}"
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"exp_name": "dqn_cartpole", "env_id": "LunarLander-v3",
+                                                        "seed": seed, **config}))
+        (folder / "eval.csv").write_text(f"step,mean_return,std_return,mean_length,episodes\n9,{seed},0,5,10\n")
+        (folder / "final_model.pt").write_bytes(b"")
+    done = run("scripts/aggregate.py", str(tmp_path), "--output", str(tmp_path / "agg" / "t"), timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "| LunarLander-v3 | dqn_cartpole | 3 | 9 | 2.00 +- 0.82 |" in done.stdout
