@@ -255,20 +255,28 @@ def start_ray(address: str | None) -> None:
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
 
 
+def result_name(result: Any) -> str:
+    """A trial's grid name; a trial interrupted before it started has no config, only its Tune folder."""
+    return ((result.config or {}).get("spec") or {}).get("trial") or Path(str(result.path)).name
+
+
 def report(results: Any, sweep_dir: Path) -> int:
     failed = 0
     print("\n| trial | status | last eval step | mean return |\n|---|---|---|---|")
-    for result in sorted(results, key=lambda r: r.config["spec"]["trial"]):
-        trial = result.config["spec"]["trial"]
+    for result in sorted(results, key=result_name):
+        trial = result_name(result)
         metrics = result.metrics or {}
+        last = f"{int(metrics.get('step', 0))} | {metrics.get('mean_return', float('nan')):.2f}"
         if result.error is not None:
             failed += 1
             message = str(result.error).replace("RuntimeError: ", "").strip().splitlines()
             line = next((m for m in reversed(message) if "exited with code" in m), message[-1] if message else "")
             print(f"| {trial} | failed: {line.strip()} | - | - |")
-        else:
-            print(f"| {trial} | done | {int(metrics.get('step', 0))} | "
-                  f"{metrics.get('mean_return', float('nan')):.2f} |")
+        elif metrics.get("done"):
+            print(f"| {trial} | done | {last} |")
+        else:  # the sweep was stopped before this trial finished
+            failed += 1
+            print(f"| {trial} | not finished | {last if 'step' in metrics else '- | -'} |")
     print(f"\nsweep folder: {sweep_dir} (runs/, logs/); resume with: python scripts/sweep.py --resume {sweep_dir}")
     return 1 if failed else 0
 
