@@ -13,7 +13,6 @@ A random policy plays both as well. Writes ``benchmarks/results/<name>.json`` an
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine, pyplot  # noqa: E402
+from vizdoom_basic import read_ours  # noqa: E402
 from vizdoom_random import random_returns  # noqa: E402
 
 from dqn_core.evaluation import evaluate  # noqa: E402
@@ -51,12 +51,9 @@ class Args:
 
 
 def read_run(folder: Path) -> dict:
-    with (folder / "eval.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    """A run's evaluations (``vizdoom_basic.read_ours``) with the scenario and frame skip it trained on."""
     config = json.loads((folder / "config.json").read_text())
-    return {"run": folder.name, "seed": config["seed"], "env_id": config["env_id"],
-            "frame_skip": config["frame_skip"], "steps": [int(r["step"]) for r in rows],
-            "mean": [float(r["mean_return"]) for r in rows], "std": [float(r["std_return"]) for r in rows]}
+    return {**read_ours(folder), "env_id": config["env_id"], "frame_skip": config["frame_skip"]}
 
 
 class CountActions(gym.Wrapper):
