@@ -47,7 +47,8 @@ OUT = "/tmp/dqn_peer_speed"
 
 SB3 = """
 import sys, ale_py, gymnasium as gym
-gym.register_envs(ale_py) if hasattr(gym, "register_envs") else None
+if hasattr(gym, "register_envs"):  # gymnasium >= 1.0; with 0.29 the import registers the envs
+    gym.register_envs(ale_py)
 from stable_baselines3 import DQN
 task, steps = sys.argv[1], int(sys.argv[2])
 if task == "pong":

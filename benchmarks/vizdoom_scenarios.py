@@ -28,8 +28,10 @@ from classic_control import machine, pyplot  # noqa: E402
 from vizdoom_basic import read_ours  # noqa: E402
 from vizdoom_random import random_returns  # noqa: E402
 
+from dqn_core.envs import wrapper_chain  # noqa: E402
 from dqn_core.evaluation import evaluate  # noqa: E402
 from dqn_core.experiment import env_for_model, load_model  # noqa: E402
+from dqn_core.vizdoom import ButtonActions  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -74,8 +76,7 @@ def test(model: Path, env_id: str, episodes: int, seed: int) -> dict:
     env = CountActions(env_for_model(model, saved, env_id, seed=seed))
     result = evaluate(env, q_network, episodes, cpu, seed=seed)
     env.close()
-    meanings = env.unwrapped.game.get_available_buttons()
-    actions = saved["args"].get("actions") or [b.name for b in meanings]
+    actions = next(w for w in wrapper_chain(env) if isinstance(w, ButtonActions)).meanings
     share = {a: round(float(c / env.counts.sum()), 3) for a, c in zip(actions, env.counts, strict=True)}
     return {"env_id": env_id, "mean_return": float(np.mean(result.returns)),
             "std_return": float(np.std(result.returns)), "mean_length": float(np.mean(result.lengths)),
