@@ -15,6 +15,9 @@ final greedy evaluations of the runs give: their mean +- std, their interquartil
 mean of the middle 50 %, Agarwal et al. 2021) and a 95 % percentile-bootstrap confidence interval of
 the IQM (``--resamples`` resamples of the runs). Writes ``<output>.csv`` and ``<output>.md``, and
 ``<output>_<env>.png``: each group's evaluation curve, the mean over runs with a 95 % bootstrap band.
+``<output>_by_env.md`` is the same result as one row per env and one column per group (mean +- std;
+``-`` where a group has no runs on that env), the shape of the README's tables; ``--columns``
+orders its columns.
 
 The IQM and its interval are computed here in numpy rather than with ``rliable``: for one task
 and a handful of runs, rliable's stratified bootstrap is this same resampling, and the tables then
@@ -48,6 +51,8 @@ class Args:
     """bootstrap resamples for the confidence intervals, >= 100"""
     metric: str = "mean_return"
     """what to aggregate: mean_return (eval.csv), or a column of eval_extras.csv such as success or crafter_score"""
+    columns: list[str] | None = None
+    """groups in the order of the by-env table's columns (None: every group, sorted); others are left out of it"""
 
 
 def find_runs(paths: list[str], metric: str = "mean_return") -> list[dict]:
@@ -120,6 +125,21 @@ def group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
     return groups
 
 
+def by_env_table(rows: list[dict], columns: list[str] | None) -> str:
+    """One row per env, one column per group: the final evaluations' mean +- std, or - without runs."""
+    known = sorted({r["group"] for r in rows})
+    unknown = sorted(set(columns or []) - set(known))
+    if unknown:
+        raise UsageError(f"--columns names groups that have no runs: {', '.join(unknown)}; the groups are: "
+                         f"{', '.join(known)}")
+    columns = columns or known
+    cells = {(r["env_id"], r["group"]): f"{r['mean']:.2f} +- {r['std']:.2f}" for r in rows}
+    lines = ["| env | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
+    for env_id in sorted({r["env_id"] for r in rows}):
+        lines.append(f"| {env_id} | " + " | ".join(cells.get((env_id, g), "-") for g in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
 if __name__ == "__main__":
     install_one_line_errors()
     args = tyro.cli(Args)
@@ -134,6 +154,7 @@ if __name__ == "__main__":
         rows.append({"env_id": env_id, "group": label, "runs": len(finals),
                      "final_step": int(max(m["steps"][-1] for m in members)), "mean": float(finals.mean()),
                      "std": float(finals.std()), "iqm": iqm(finals), "iqm_ci_low": low, "iqm_ci_high": high})
+    by_env = by_env_table(rows, args.columns)  # before any file is written: a bad --columns stops here
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.with_suffix(".csv").open("w", newline="") as f:
@@ -145,6 +166,8 @@ if __name__ == "__main__":
               f"| {r['iqm']:.2f} [{r['iqm_ci_low']:.2f}, {r['iqm_ci_high']:.2f}] |" for r in rows]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    (out.parent / f"{out.name}_by_env.md").write_text(by_env)
+    print("\n" + by_env, end="")
     try:
         import matplotlib
 

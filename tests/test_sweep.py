@@ -183,3 +183,31 @@ def test_aggregate_does_not_split_a_group_on_a_setting_older_runs_lack(tmp_path)
     done = run("scripts/aggregate.py", str(tmp_path), "--output", str(tmp_path / "agg" / "t"), timeout=120)
     assert done.returncode == 0, done.stderr
     assert "| LunarLander-v3 | dqn_cartpole | 3 | 9 | 2.00 +- 0.82 |" in done.stdout
+
+
+def test_aggregate_writes_a_table_by_env_with_the_columns_in_order(tmp_path):
+    import json
+
+    for algo, env_id, seed, final in (("dqn_cartpole", "CartPole-v1", 1, 100.0),
+                                      ("dqn_cartpole", "CartPole-v1", 2, 300.0),
+                                      ("dqn_cartpole", "Acrobot-v1", 1, -80.0),
+                                      ("double_dqn_cartpole", "CartPole-v1", 1, 500.0)):
+        folder = tmp_path / f"{algo}_{env_id}_{seed}"
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"exp_name": algo, "env_id": env_id, "seed": seed}))
+        (folder / "eval.csv").write_text(f"step,mean_return,std_return,mean_length,episodes\n9,{final},0,5,10\n")
+        (folder / "final_model.pt").write_bytes(b"")
+    out = tmp_path / "agg" / "t"
+    done = run("scripts/aggregate.py", str(tmp_path), "--output", str(out), "--columns", "dqn_cartpole",
+               "double_dqn_cartpole", timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "agg" / "t_by_env.md").read_text().splitlines() == [
+        "| env | dqn_cartpole | double_dqn_cartpole |",
+        "|---|---|---|",
+        "| Acrobot-v1 | -80.00 +- 0.00 | - |",
+        "| CartPole-v1 | 200.00 +- 100.00 | 500.00 +- 0.00 |",
+    ]
+    bad = run("scripts/aggregate.py", str(tmp_path), "--output", str(tmp_path / "bad" / "t"), "--columns", "dqn",
+              timeout=120)
+    assert bad.returncode == 2 and "--columns names groups that have no runs: dqn" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
