@@ -17,6 +17,9 @@ ratios to CleanRL.
 - cartpole: CartPole-v1 with each file's defaults (CleanRL's settings: learning from 10k, a step
   every 10), runs of ``--cartpole-steps`` (20k and 80k: 60k more learning steps).
 
+``--impls rainbow`` adds our ``rainbow_atari.py`` / ``rainbow_cartpole.py`` with the same flags as
+ours: a row of its own (what the five additions cost per learning step), not a peer.
+
 Ours runs with ``--eval-episodes 1 --eval-max-steps 1``: its one evaluation at the end of a run is
 then a single step, as CleanRL's files evaluate nothing unless asked to save the model. Neither
 changes training. CleanRL's files run unchanged from a checkout outside this repository (it is
@@ -77,7 +80,8 @@ class Args:
     tasks: list[str] = field(default_factory=lambda: ["pong", "cartpole"])
     """pong and/or cartpole"""
     impls: list[str] = field(default_factory=lambda: ["ours", "cleanrl", "sb3"])
-    """which implementations to time"""
+    """which implementations to time: ours (dqn_atari.py, dqn_cartpole.py), cleanrl, sb3, and rainbow (our
+    rainbow_atari.py and rainbow_cartpole.py with the same settings, a row of its own, not a peer)"""
     rounds: int = 3
     """interleaved rounds, >= 1"""
     pong_steps: tuple[int, int] = (4_000, 7_000)
@@ -91,8 +95,10 @@ class Args:
 def command(args: Args, impl: str, task: str, steps: int) -> tuple[list[str], str]:
     """The command line of one run and the folder it runs in."""
     n = str(steps)
-    if impl == "ours":
-        script = "algos/dqn_atari.py" if task == "pong" else "algos/dqn_cartpole.py"
+    if impl in ("ours", "rainbow"):
+        script = {("ours", "pong"): "algos/dqn_atari.py", ("ours", "cartpole"): "algos/dqn_cartpole.py",
+                  ("rainbow", "pong"): "algos/rainbow_atari.py", ("rainbow", "cartpole"): "algos/rainbow_cartpole.py"}
+        script = script[impl, task]
         flags = ["--learning-starts", "1000", "--buffer-size", "10000"] if task == "pong" else []
         return [sys.executable, script, "--total-timesteps", n, *flags, "--eval-episodes", "1", "--eval-max-steps",
                 "1", "--output-dir", OUT], str(ROOT)
@@ -115,6 +121,10 @@ def timed(cmd: list[str], cwd: str) -> float:
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    for name, given, known in (("--tasks", args.tasks, ("pong", "cartpole")),
+                               ("--impls", args.impls, ("ours", "cleanrl", "sb3", "rainbow"))):
+        if set(given) - set(known):
+            raise SystemExit(f"error: {name} takes {', '.join(known)}; got {' '.join(given)}")
     Path(OUT).mkdir(parents=True, exist_ok=True)
     lengths = {"pong": args.pong_steps, "cartpole": args.cartpole_steps}
     runs = []
