@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import gc
 import json
+import resource
 import runpy
 import sys
 import time
@@ -246,9 +247,11 @@ def main(args: Args) -> None:
     def mark(self, step, obs, epsilon):  # switches the timers on for the learning phase only
         if step == learning_starts + 1:
             marks["start"], marks["args"], timers.on = time.perf_counter(), self.args, True
+            marks["faults"] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         after_step(self, step, obs, epsilon)
         if step == total - 1:
             marks["end"], timers.on = time.perf_counter(), False
+            marks["faults"] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - marks["faults"]
     Experiment.after_step = mark
 
     flags = [*task_flags, "--total-timesteps", str(total), "--learning-starts", str(learning_starts),
@@ -280,8 +283,10 @@ def main(args: Args) -> None:
     }
 
     sps = every * 1e3 / wall_ms
+    faults = marks["faults"] / cycles  # minor page faults: fresh memory the kernel maps in and zeroes
     print(f"\n{script}, learning phase: {steps} steps, {cycles:.0f} cycles of {every} steps, {wall_ms:.3f} ms per "
-          f"cycle = {sps:.1f} steps/s{' (bf16)' if args.bf16 else ''}, {torch.get_num_threads()} threads\n")
+          f"cycle = {sps:.1f} steps/s{' (bf16)' if args.bf16 else ''}, {torch.get_num_threads()} threads, "
+          f"{faults:.0f} page faults per cycle\n")
     print("| part | ms per cycle | share |\n|---|---|---|")
     for name, ms in parts.items():
         print(f"| {name} | {ms:.3f} | {ms / wall_ms:.1%} |")
@@ -296,6 +301,7 @@ def main(args: Args) -> None:
         "command": f"python benchmarks/loop_profile.py --task {args.task}" + " --bf16" * args.bf16,
         "machine": machine(), "threads": torch.get_num_threads(), "script": script, "flags": flags,
         "learning_steps": steps, "cycles": cycles, "cycle_ms": round(wall_ms, 4), "steps_per_s": round(sps, 1),
+        "page_faults_per_cycle": round(faults, 1),
         "parts_ms_per_cycle": {k: round(v, 4) for k, v in parts.items()},
         "per_call_ms": {k: {"in_loop": round(in_loop[k], 4), "alone": round(v, 4)} for k, v in alone.items()},
     }, indent=2) + "\n")
