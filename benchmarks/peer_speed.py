@@ -17,8 +17,8 @@ ratios to CleanRL.
 - cartpole: CartPole-v1 with each file's defaults (CleanRL's settings: learning from 10k, a step
   every 10), runs of ``--cartpole-steps`` (20k and 80k: 60k more learning steps).
 
-``--impls rainbow`` adds our ``rainbow_atari.py`` / ``rainbow_cartpole.py`` with the same flags as
-ours: a row of its own (what the five additions cost per learning step), not a peer.
+``--impls rainbow`` adds our ``rainbow_atari.py`` on Pong with the same flags as ours: a row of its
+own (what Rainbow's additions cost per learning step), not a peer.
 
 Ours runs with ``--eval-episodes 1 --eval-max-steps 1``: its one evaluation at the end of a run is
 then a single step, as CleanRL's files evaluate nothing unless asked to save the model. Neither
@@ -81,7 +81,7 @@ class Args:
     """pong and/or cartpole"""
     impls: list[str] = field(default_factory=lambda: ["ours", "cleanrl", "sb3"])
     """which implementations to time: ours (dqn_atari.py, dqn_cartpole.py), cleanrl, sb3, and rainbow (our
-    rainbow_atari.py and rainbow_cartpole.py with the same settings, a row of its own, not a peer)"""
+    rainbow_atari.py with the same settings, Pong only: a row of its own, not a peer)"""
     rounds: int = 3
     """interleaved rounds, >= 1"""
     pong_steps: tuple[int, int] = (4_000, 7_000)
@@ -97,8 +97,7 @@ def command(args: Args, impl: str, task: str, steps: int) -> tuple[list[str], st
     n = str(steps)
     if impl in ("ours", "rainbow"):
         script = {("ours", "pong"): "algos/dqn_atari.py", ("ours", "cartpole"): "algos/dqn_cartpole.py",
-                  ("rainbow", "pong"): "algos/rainbow_atari.py", ("rainbow", "cartpole"): "algos/rainbow_cartpole.py"}
-        script = script[impl, task]
+                  ("rainbow", "pong"): "algos/rainbow_atari.py"}[impl, task]
         flags = ["--learning-starts", "1000", "--buffer-size", "10000"] if task == "pong" else []
         return [sys.executable, script, "--total-timesteps", n, *flags, "--eval-episodes", "1", "--eval-max-steps",
                 "1", "--output-dir", OUT], str(ROOT)
@@ -131,6 +130,8 @@ if __name__ == "__main__":
     for r in range(args.rounds):
         for task in args.tasks:
             for impl in args.impls:
+                if impl == "rainbow" and task != "pong":
+                    continue
                 short, long = (timed(*command(args, impl, task, steps)) for steps in lengths[task])
                 extra = lengths[task][1] - lengths[task][0]
                 runs.append({"round": r + 1, "task": task, "impl": impl, "short_s": round(short, 2),
@@ -143,6 +144,8 @@ if __name__ == "__main__":
     for task in args.tasks:
         for impl in args.impls:
             mine = [x for x in runs if x["task"] == task and x["impl"] == impl]
+            if not mine:
+                continue
             sps = [x["learning_sps"] for x in mine]
             ratio = None
             if "cleanrl" in args.impls:

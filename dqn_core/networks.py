@@ -193,6 +193,14 @@ class QNetwork(_QValues):
         return self.head(self.torso(obs.float().flatten(1)))  # (B, obs_dim), or a stack (B, k, n) read as k * n
 
 
+def scaled_pixels(obs: torch.Tensor) -> torch.Tensor:
+    """uint8 pixels as float32 in [0, 1]: the numbers of ``obs.float() / 255``, divided in place in a fresh copy.
+
+    On this CPU the out-of-place division of a batch of 32 Atari stacks took ~2 ms more than in place (a second
+    3.6 MB tensor, freshly mapped memory each time); the input is never modified."""
+    return obs.to(torch.float32, copy=True).div_(255.0)
+
+
 def nature_features(frame_size: tuple[int, int] | list[int]) -> int:
     """Flat feature size of the Nature torso for ``(height, width)`` frames: 3136 for 84x84."""
     height, width = frame_size
@@ -238,7 +246,7 @@ class NatureCNN(_QValues):
     def _logits(self, obs: torch.Tensor) -> torch.Tensor:
         if obs.dim() == 5:  # a stack of color frames (B, k, 3, H, W) is read as 3k channels
             obs = obs.flatten(1, 2)
-        return self.head(self.torso(obs.float() / 255.0))
+        return self.head(self.torso(scaled_pixels(obs)))
 
 
 class RecurrentQNetwork(nn.Module):
@@ -277,8 +285,7 @@ class RecurrentQNetwork(nn.Module):
         return zeros, zeros.clone()
 
     def _encode(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.float()
-        return self.encoder(x / 255.0 if self.encoder_kind == "nature_cnn" else x)
+        return self.encoder(scaled_pixels(obs) if self.encoder_kind == "nature_cnn" else obs.float())
 
     def sequence(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None,
                  resets: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe
+from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe, scaled_pixels
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
 
@@ -77,6 +77,15 @@ def test_nature_cnn_shapes_and_scaling():
     assert torch.allclose(q, by_hand)
     assert not torch.allclose(q, net.head(net.torso(frames.float())))
     assert NatureCNN(4, dueling=True)(frames).shape == (3, 4)
+
+
+def test_scaled_pixels_are_exactly_the_out_of_place_division_and_leave_the_input_alone():
+    frames = torch.arange(256, dtype=torch.uint8).repeat(2, 4, 1)
+    assert torch.equal(scaled_pixels(frames), frames.float() / 255.0)  # bit for bit, every byte value
+    floats = frames.float()
+    kept = floats.clone()
+    scaled_pixels(floats)  # already float32: a copy is divided, never the caller's tensor
+    assert torch.equal(floats, kept)
 
 
 def test_dueling_advantages_have_zero_mean_and_value_is_identifiable():
