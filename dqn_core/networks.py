@@ -196,8 +196,8 @@ class QNetwork(_QValues):
 def scaled_pixels(obs: torch.Tensor) -> torch.Tensor:
     """uint8 pixels as float32 in [0, 1]: the numbers of ``obs.float() / 255``, divided in place in a fresh copy.
 
-    On this CPU the out-of-place division of a batch of 32 Atari stacks took ~2 ms more than in place (a second
-    3.6 MB tensor, freshly mapped memory each time); the input is never modified."""
+    It saves the second batch-sized tensor of the out-of-place division: a batch-32 Nature-CNN update took 17.44
+    instead of 18.50 ms here (benchmarks/pixel_scaling.py). The input is never modified."""
     return obs.to(torch.float32, copy=True).div_(255.0)
 
 
