@@ -19,7 +19,7 @@ from dqn_core.envs import make_classic_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
-from dqn_core.run import bf16_autocast, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target
 
@@ -149,7 +149,7 @@ if __name__ == "__main__":
                 optimizer.zero_grad()
                 loss.backward()
                 if args.max_grad_norm > 0:
-                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                    clip_grad_norm(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
                 run.log_train(loss, q_sa)
 

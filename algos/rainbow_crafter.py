@@ -26,7 +26,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
 from dqn_core.prioritized import PrioritizedFrameReplayBuffer
-from dqn_core.run import bf16_autocast, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target
 
@@ -186,7 +186,7 @@ if __name__ == "__main__":
                 optimizer.zero_grad()
                 loss.backward()
                 if args.max_grad_norm > 0:
-                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                    clip_grad_norm(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
                 q_network.reset_noise()  # fresh noise for the next steps of acting and the next update
                 target_network.reset_noise()

@@ -45,6 +45,7 @@ sys.path.insert(0, str(ROOT))
 import dqn_core.atari  # noqa: E402
 import dqn_core.envs  # noqa: E402
 import dqn_core.evaluation  # noqa: E402
+import dqn_core.run  # noqa: E402
 import dqn_core.td  # noqa: E402
 from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 from dqn_core.experiment import Experiment  # noqa: E402
@@ -158,7 +159,7 @@ def instrument(timers: Timers, envs: list, buffers: list, optimizers: list, netw
 
     backward = torch.Tensor.backward
     torch.Tensor.backward = timers.wrap("backward", backward)
-    torch.nn.utils.clip_grad_norm_ = timers.wrap("clip_grad_norm_", torch.nn.utils.clip_grad_norm_)
+    dqn_core.run.clip_grad_norm = timers.wrap("clip_grad_norm", dqn_core.run.clip_grad_norm)
 
     class TimedAdam(torch.optim.Adam):
         def __init__(self, *args, **kwargs):
@@ -217,7 +218,7 @@ def isolated(env, rb, q_network, target_network, optimizer, run_args, repeats: i
         optimizer.zero_grad()
         loss.backward()
         if run_args.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(q_network.parameters(), run_args.max_grad_norm)
+            dqn_core.run.clip_grad_norm(q_network.parameters(), run_args.max_grad_norm)
         optimizer.step()
     return {
         "env.step": per_call_ms(env_step, steps),
@@ -230,7 +231,7 @@ def isolated(env, rb, q_network, target_network, optimizer, run_args, repeats: i
 
 UPDATE = "update (target, forward, loss, backward, clip, Adam)"
 UPDATE_PARTS = ("forward, batch (target, no grad)", "forward, batch (update)", "td_target", "dqn_loss", "backward",
-                "clip_grad_norm_", "optimizer.step", "optimizer.zero_grad")
+                "clip_grad_norm", "optimizer.step", "optimizer.zero_grad")
 
 
 def main(args: Args) -> None:

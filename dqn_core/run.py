@@ -16,6 +16,8 @@
   (MPS, CUDA before Ampere) is one ``UsageError`` line.
 - ``bf16_autocast(device, enabled)``: ``torch.autocast`` to bfloat16 when enabled, else a no-op.
 - ``fused_adam(device)``: whether ``torch.optim.Adam(fused=True)`` runs on that device (CPU, CUDA).
+- ``clip_grad_norm(parameters, max_norm)``: the gradients of ``torch.nn.utils.clip_grad_norm_``, bit for
+  bit, without its multiplication by exactly 1.0 when the norm is already small enough.
 - ``seed_everything(seed, deterministic)``: python, numpy and torch; ``deterministic`` makes CUDA
   use deterministic cuDNN kernels (CPU runs are deterministic for a fixed seed without it).
 - ``make_run_dir(args, default_name)``: ``<output_dir>/<run_name>/`` with ``config.json`` (the
@@ -34,6 +36,7 @@ import os
 import random
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -273,6 +276,20 @@ def bf16_autocast(device: torch.device, enabled: bool) -> contextlib.AbstractCon
 def fused_adam(device: torch.device) -> bool:
     """Adam's fused kernel (one kernel for all parameters, ~7x faster on this CPU) exists for CPU and CUDA."""
     return device.type in ("cpu", "cuda")
+
+
+def clip_grad_norm(parameters: Iterable[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """Scales the gradients to a global L2 norm of at most ``max_norm``; returns the norm before.
+
+    The same numbers as ``torch.nn.utils.clip_grad_norm_``, which multiplies every gradient by
+    ``min(1, max_norm / (norm + 1e-6))`` even when that factor is exactly 1. On the CPU the product is
+    skipped then: ~0.3 ms of a 17 ms Nature-CNN update here (benchmarks/loop_profile.py). On a GPU the
+    test would make the host wait for the norm, so there it always multiplies, as torch does."""
+    params = [p for p in parameters if p.grad is not None]
+    norm = torch.nn.utils.get_total_norm([p.grad for p in params])
+    if norm.device.type != "cpu" or max_norm / (norm + 1e-6) < 1.0:  # torch's own clip factor, below 1
+        torch.nn.utils.clip_grads_with_norm_(params, max_norm, norm)
+    return norm
 
 
 def seed_everything(seed: int, deterministic: bool) -> None:

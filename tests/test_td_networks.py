@@ -257,3 +257,22 @@ def test_noisy_linear_computes_the_factorized_noisy_weights():
     weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
     bias = layer.bias_mu + layer.bias_sigma * layer.eps_out
     torch.testing.assert_close(layer(x), x @ weight.T + bias)
+
+
+@pytest.mark.parametrize("max_norm", [1e-3, 0.5, 1e3])  # clipped hard, clipped, left alone
+def test_clip_grad_norm_gives_torchs_gradients_bit_for_bit(max_norm):
+    from dqn_core.run import clip_grad_norm
+
+    torch.manual_seed(0)
+    nets = [QNetwork(4, 2), QNetwork(4, 2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    x = torch.randn(16, 4)
+    for net in nets:
+        net(x).pow(2).sum().backward()
+    grads_before = [p.grad.clone() for p in nets[0].parameters()]
+    ours = clip_grad_norm(nets[0].parameters(), max_norm)
+    theirs = torch.nn.utils.clip_grad_norm_(nets[1].parameters(), max_norm)
+    assert torch.equal(ours, theirs)
+    for mine, torchs, before in zip(nets[0].parameters(), nets[1].parameters(), grads_before):
+        assert torch.equal(mine.grad, torchs.grad)
+        assert torch.equal(mine.grad, before) == (max_norm == 1e3)  # changed only when the norm was too large
