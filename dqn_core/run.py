@@ -141,8 +141,9 @@ RANGES: dict[str, Range] = {
     "revisit_limit": Range(1),
     "penalty_stuck": Range(0),
     "stuck_steps": Range(1),
-    # scripts/check_task.py
+    # scripts/check_task.py, scripts/dead_units.py
     "steps": Range(1),
+    "every": Range(1),
     # scripts/render.py
     "max_steps": Range(1),
     "games": Range(1),

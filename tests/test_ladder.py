@@ -124,3 +124,21 @@ def test_ladder_tasks_train_with_the_existing_files(tmp_path, capsys, script, en
     rows = (tmp_path / "r" / "eval.csv").read_text().splitlines()
     assert len(rows) == 3  # header, step 200, step 400
 
+
+
+def test_dead_units_finds_a_layer_that_never_fires(tmp_path, capsys):
+    import torch
+
+    run_in_process("algos/dqn_cartpole.py", "--total-timesteps", "600", "--learning-starts", "200",
+                   "--batch-size", "32", "--eval-freq", "0", "--eval-episodes", "1", "--output-dir", str(tmp_path),
+                   "--run-name", "r")
+    model = torch.load(tmp_path / "r" / "final_model.pt", weights_only=True)
+    model["q_network"]["torso.2.bias"].fill_(-1e3)  # the second hidden layer: negative for every input
+    torch.save(model, tmp_path / "dead.pt")
+    for name, expect_dead in (("final_model.pt", False), ("../dead.pt", True)):
+        run_in_process("scripts/dead_units.py", "--model", str(tmp_path / "r" / name), "--steps", "200")
+        out = capsys.readouterr().out
+        rows = {line.split(" | ")[0][2:]: line for line in out.splitlines() if line.startswith("| torso")}
+        assert set(rows) == {"torso.1", "torso.3"}, out
+        assert ("| 0 of 84 | 0.0000 |" in rows["torso.3"]) == expect_dead, out
+        assert "| 0 of 120 |" not in rows["torso.1"], out

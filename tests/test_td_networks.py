@@ -273,6 +273,6 @@ def test_clip_grad_norm_gives_torchs_gradients_bit_for_bit(max_norm):
     ours = clip_grad_norm(nets[0].parameters(), max_norm)
     theirs = torch.nn.utils.clip_grad_norm_(nets[1].parameters(), max_norm)
     assert torch.equal(ours, theirs)
-    for mine, torchs, before in zip(nets[0].parameters(), nets[1].parameters(), grads_before):
+    for mine, torchs, before in zip(nets[0].parameters(), nets[1].parameters(), grads_before, strict=True):
         assert torch.equal(mine.grad, torchs.grad)
         assert torch.equal(mine.grad, before) == (max_norm == 1e3)  # changed only when the norm was too large

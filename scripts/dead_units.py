@@ -1,0 +1,90 @@
+"""Which ReLU units of a trained network still fire, and whether its layers tell states apart.
+
+    python scripts/dead_units.py --model runs/<run>/best_model/best_model.pt
+    python scripts/dead_units.py --model runs/<run>/checkpoints/<file>.pt --steps 2000 --every 20
+
+Plays ``--steps`` steps with random actions in the model's env, keeps every ``--every``-th
+observation, runs the noise-free network (eval mode) on them and prints one row per ReLU:
+
+- alive: units that are positive for at least one of the observations. A unit that is zero for
+  all of them passes no gradient back and stays dead; a layer with 0 alive cuts everything
+  after it off from learning.
+- spread: how much the layer's output varies from observation to observation, relative to its
+  size (mean over units of the std across observations, divided by the mean absolute output).
+  Near 0 means the layer gives (almost) the same output for every state: the network cannot tell
+  them apart, and its greedy action is the same everywhere.
+
+Works for the model files and checkpoints of every feed-forward training file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dqn_core.errors import UsageError
+from dqn_core.experiment import env_for_model, load_model
+from dqn_core.run import parse_args
+
+
+@dataclass
+class Args:
+    model: str
+    """model file or checkpoint to inspect"""
+    steps: int = 1000
+    """random-action steps to play, >= 1"""
+    every: int = 10
+    """keep every this many observations, >= 1"""
+    seed: int = 0
+    """seed of the env and the random actions, in [0, 4294967295]"""
+
+
+def observations(env, steps: int, every: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    kept = []
+    for t in range(steps):
+        if t % every == 0:
+            kept.append(np.array(obs))
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return np.stack(kept)
+
+
+def relu_report(q_network: torch.nn.Module, obs: torch.Tensor) -> list[tuple[str, int, int, float]]:
+    """(ReLU module name, alive units, units, spread) for every ReLU of the network, in forward order."""
+    outputs: list[tuple[str, torch.Tensor]] = []
+    hooks = [module.register_forward_hook(lambda m, i, out, name=name: outputs.append((name, out.detach())))
+             for name, module in q_network.named_modules() if isinstance(module, torch.nn.ReLU)]
+    try:
+        with torch.no_grad():
+            q_network(obs)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    rows = []
+    for name, out in outputs:
+        flat = out.flatten(1).float()  # (observations, units); a conv layer's units are its channel-positions
+        alive = int((flat > 0).any(dim=0).sum())
+        size = float(flat.abs().mean())
+        spread = float(flat.std(dim=0).mean()) / size if size > 0 else 0.0
+        rows.append((name, alive, flat.shape[1], spread))
+    return rows
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    q_network, saved = load_model(args.model)
+    if getattr(q_network, "recurrent", False):
+        raise UsageError(f"{args.model} holds a recurrent network; this script reads feed-forward ones")
+    env = env_for_model(args.model, saved, seed=args.seed)
+    obs = torch.from_numpy(observations(env, args.steps, args.every, args.seed))
+    env.close()
+    print(f"{args.model}: step {saved.get('step', '?')}, {len(obs)} observations of {saved['env_id']}")
+    print("| ReLU | alive units | spread across states |")
+    print("|---|---|---|")
+    for name, alive, units, spread in relu_report(q_network, obs):
+        print(f"| {name} | {alive} of {units} | {spread:.4f} |")
