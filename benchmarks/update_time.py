@@ -1,12 +1,17 @@
 """Time of one Nature-CNN TD update (batch 32) and one batch-1 action, by weight layout and precision.
 
-    python benchmarks/update_time.py
+    python benchmarks/update_time.py              # --rounds N (default 8)
 
 The update is dqn_atari's: target forward, online forward, Huber loss, backward, gradient clip at
-10, fused Adam step. Each case builds a fresh network in the same process, warms up 10 times, and
-reports the median of 60 updates and of 300 actions (the greedy action of one uint8 frame stack,
-as in the training loop). Layouts: NCHW (PyTorch's default) and channels-last, which
-``NatureCNN`` uses. Writes ``benchmarks/results/update_time.json``.
+10, fused Adam step. Each case builds its own network in the same process and warms up 10 times.
+Then the cases take turns, ``--rounds`` rounds of 10 updates and 50 actions each (the greedy
+action of one uint8 frame stack, as in the training loop), so that a drift of the machine's speed
+hits every case alike; the table gives each case's median over the rounds. Layouts: NCHW
+(PyTorch's default) and channels-last, which ``NatureCNN`` uses. Precisions: fp32; bf16
+autocast over the whole update, as ``--bf16`` does; and bf16 autocast for every layer but the
+last, whose 512 x n_actions product stays in fp32 so that the Q-values keep fp32 resolution
+(``q_values_last_layer_fp32``; not a flag of the training files).
+Writes ``benchmarks/results/update_time.json``.
 """
 
 from __future__ import annotations
@@ -22,7 +27,8 @@ import numpy as np
 import torch
 
 from dqn_core.evaluation import greedy_action
-from dqn_core.networks import NatureCNN
+from dqn_core.networks import NatureCNN, scaled_pixels
+from dqn_core.run import clip_grad_norm
 from dqn_core.td import dqn_loss, td_target
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -32,16 +38,27 @@ ROOT = Path(__file__).resolve().parents[1]
 CPU = torch.device("cpu")
 
 
-def median_ms(fn, repeats: int) -> float:
-    times = []
+def block_ms(fn, repeats: int) -> float:
+    start = time.perf_counter()
     for _ in range(repeats):
-        start = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - start)
-    return round(statistics.median(times) * 1e3, 2)
+    return (time.perf_counter() - start) / repeats * 1e3
 
 
-def measure(channels_last: bool, bf16: bool) -> dict:
+def q_values_last_layer_fp32(q_network: NatureCNN, obs: torch.Tensor) -> torch.Tensor:
+    """A plain (not dueling) Nature CNN's Q-values: conv torso and hidden layer under bf16 autocast, the last layer
+    in fp32 (bf16 keeps 8 bits of mantissa: a Q-value just below 1 moves in steps of 0.004)."""
+    first, relu, last = q_network.head
+    with torch.autocast("cpu", torch.bfloat16):
+        hidden = relu(first(q_network.torso(scaled_pixels(obs))))
+    return last(hidden.float())
+
+
+PRECISIONS = {"fp32": "fp32", "bf16": "bf16 autocast", "bf16_fp32_last": "bf16 autocast, last layer fp32"}
+
+
+def case(channels_last: bool, precision: str):
+    """The update and the action of one case, as two functions of no arguments, after a warm-up."""
     torch.manual_seed(0)
     q_network = NatureCNN(6)
     if not channels_last:
@@ -55,30 +72,51 @@ def measure(channels_last: bool, bf16: bool) -> dict:
     actions, rewards, terminated = torch.randint(0, 6, (32,)), torch.randn(32), torch.zeros(32)
     one = np.random.default_rng(0).integers(0, 256, (4, 84, 84), dtype=np.uint8)
 
+    discounts = 0.99 * (1.0 - terminated)
+
     def update() -> None:
-        with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
-            target = td_target(rewards, terminated, target_network(next_obs), 0.99)
-            q_sa = q_network(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
+        if precision == "bf16_fp32_last":
+            with torch.no_grad():
+                target = td_target(rewards, discounts, q_values_last_layer_fp32(target_network, next_obs))
+            q_sa = q_values_last_layer_fp32(q_network, obs).gather(1, actions.unsqueeze(1)).squeeze(1)
             loss = dqn_loss(q_sa, target, "huber")
+        else:
+            with torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
+                target = td_target(rewards, discounts, target_network(next_obs))
+                q_sa = q_network(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
+                loss = dqn_loss(q_sa, target, "huber")
         optimizer.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(q_network.parameters(), 10.0)
+        clip_grad_norm(q_network.parameters(), 10.0)
         optimizer.step()
+
+    def act() -> None:
+        greedy_action(q_network, one, CPU)
 
     for _ in range(10):
         update()
-        greedy_action(q_network, one, CPU)
-    return {"layout": "channels-last" if channels_last else "NCHW", "update": "bf16 autocast" if bf16 else "fp32",
-            "update_ms": median_ms(update, 60), "act_ms": median_ms(lambda: greedy_action(q_network, one, CPU), 300)}
+        act()
+    return update, act
 
 
 if __name__ == "__main__":
+    rounds = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 8
     torch.set_flush_denormal(True)
-    rows = [measure(cl, bf16) for bf16 in (False, True) for cl in (False, True)]
+    keys = [(cl, precision) for precision in PRECISIONS for cl in (False, True)]
+    cases = {key: case(*key) for key in keys}
+    times: dict = {key: ([], []) for key in keys}
+    for _ in range(rounds):
+        for key, (update, act) in cases.items():
+            times[key][0].append(block_ms(update, 10))
+            times[key][1].append(block_ms(act, 50))
+    rows = [{"layout": "channels-last" if cl else "NCHW", "update": PRECISIONS[precision],
+             "update_ms": round(statistics.median(times[(cl, precision)][0]), 2),
+             "act_ms": round(statistics.median(times[(cl, precision)][1]), 3)} for cl, precision in keys]
     print("| layout | update | batch-32 update (ms) | batch-1 action (ms) |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['layout']} | {r['update']} | {r['update_ms']} | {r['act_ms']} |")
     out = ROOT / "benchmarks" / "results" / "update_time.json"
-    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "rows": rows},
+    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "rounds": rounds,
+                               "rows": rows},
                               indent=2) + "\n")
     print(f"\nwrote {out}")
