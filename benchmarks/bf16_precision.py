@@ -4,9 +4,8 @@
 
 The checkpoint must be a dqn_atari checkpoint saved with ``--save-buffer``. From its replay buffer
 the script samples ``--batches`` batches of 32. For each one it computes the TD update's gradient
-from the same weights in fp32, under bf16 autocast as ``--bf16`` does, and under bf16 autocast
-with the last layer in fp32 (``update_time.q_values_last_layer_fp32``). For each bf16 variant it
-reports, against fp32:
+twice, from the same weights: in fp32, and under bf16 autocast as ``--bf16`` does (with the
+network's last layer in fp32, as ``dqn_core.networks.OutputLinear`` computes it). It reports:
 
 - the cosine similarity between the two gradients (1.0 means the same direction);
 - the mean absolute difference of the TD errors, relative to the fp32 TD errors' mean size.
@@ -33,7 +32,6 @@ from dqn_core.td import dqn_loss, td_target
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402
-from update_time import q_values_last_layer_fp32  # noqa: E402
 
 FORMAT_1_NAMES = {"obs_frame": "newest_frame", "history": "frames_back", "continuing": "in_episode"}
 
@@ -50,19 +48,13 @@ class Args:
     """results file name, without .json"""
 
 
-def td_gradient(q_network, target_network, data, precision: str) -> tuple[torch.Tensor, torch.Tensor]:
+def td_gradient(q_network, target_network, data, bf16: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """The flattened gradient of the Huber TD loss, and the TD errors, as dqn_atari computes them."""
     q_network.zero_grad()
-    if precision == "bf16_fp32_last":
-        with torch.no_grad():
-            target = td_target(data.rewards, data.discounts, q_values_last_layer_fp32(target_network, data.next_obs))
-        q_sa = q_values_last_layer_fp32(q_network, data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
+    with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        target = td_target(data.rewards, data.discounts, target_network(data.next_obs))
+        q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
         loss = dqn_loss(q_sa, target, "huber")
-    else:
-        with torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
-            target = td_target(data.rewards, data.discounts, target_network(data.next_obs))
-            q_sa = q_network(data.obs).gather(1, data.actions.unsqueeze(1)).squeeze(1)
-            loss = dqn_loss(q_sa, target, "huber")
     loss.backward()
     grad = torch.cat([p.grad.flatten() for p in q_network.parameters()])
     return grad.clone(), (target.float() - q_sa.float()).detach()
@@ -83,23 +75,22 @@ if __name__ == "__main__":
     buffer_state = {FORMAT_1_NAMES.get(k, k): v for k, v in _numpy(parts["buffer"]).items()}
     rb = FrameReplayBuffer(int(buffer_state["capacity"]), stack=saved["network"]["in_channels"], seed=0)
     rb.load_state_dict(buffer_state)
-    variants = ("bf16", "bf16_fp32_last")
-    cosines, deviations, td_sizes = {v: [] for v in variants}, {v: [] for v in variants}, []
+    cosines, deviations, td_sizes = [], [], []
     for _ in range(args.batches):
         data = rb.sample(32)
-        g32, e32 = td_gradient(q_network, target_network, data, "fp32")
+        g32, e32 = td_gradient(q_network, target_network, data, bf16=False)
+        g16, e16 = td_gradient(q_network, target_network, data, bf16=True)
+        cosines.append(torch.nn.functional.cosine_similarity(g32, g16, dim=0).item())
+        deviations.append(((e16 - e32).abs().mean() / e32.abs().mean()).item())
         td_sizes.append(e32.abs().mean().item())
-        for v in variants:
-            g, e = td_gradient(q_network, target_network, data, v)
-            cosines[v].append(torch.nn.functional.cosine_similarity(g32, g, dim=0).item())
-            deviations[v].append(((e - e32).abs().mean() / e32.abs().mean()).item())
-    result = {"checkpoint_step": int(saved["step"]), "batches": args.batches,
-              "td_error_abs_mean_fp32": round(statistics.mean(td_sizes), 4)}
-    for v in variants:
-        prefix = "" if v == "bf16" else "fp32_last_"
-        result |= {f"{prefix}grad_cosine_mean": round(statistics.mean(cosines[v]), 4),
-                   f"{prefix}grad_cosine_min": round(min(cosines[v]), 4),
-                   f"{prefix}td_error_relative_deviation_mean": round(statistics.mean(deviations[v]), 4)}
+    result = {
+        "checkpoint_step": int(saved["step"]),
+        "batches": args.batches,
+        "grad_cosine_mean": round(statistics.mean(cosines), 4),
+        "grad_cosine_min": round(min(cosines), 4),
+        "td_error_relative_deviation_mean": round(statistics.mean(deviations), 4),
+        "td_error_abs_mean_fp32": round(statistics.mean(td_sizes), 4),
+    }
     print(json.dumps(result, indent=2))
     out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), **result},

@@ -7,10 +7,10 @@ The update is dqn_atari's: target forward, online forward, Huber loss, backward,
 Then the cases take turns, ``--rounds`` rounds of 10 updates and 50 actions each (the greedy
 action of one uint8 frame stack, as in the training loop), so that a drift of the machine's speed
 hits every case alike; the table gives each case's median over the rounds. Layouts: NCHW
-(PyTorch's default) and channels-last, which ``NatureCNN`` uses. Precisions: fp32; bf16
-autocast over the whole update, as ``--bf16`` does; and bf16 autocast for every layer but the
-last, whose 512 x n_actions product stays in fp32 so that the Q-values keep fp32 resolution
-(``q_values_last_layer_fp32``; not a flag of the training files).
+(PyTorch's default) and channels-last, which ``NatureCNN`` uses. Precisions: fp32, and bf16
+autocast over the whole update, as ``--bf16`` does (the network's last layer computes in fp32
+even then, ``dqn_core.networks.OutputLinear``; the version of this script at commit dffcc6d,
+from before that change, timed the update both ways).
 Writes ``benchmarks/results/update_time.json``.
 """
 
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from dqn_core.evaluation import greedy_action
-from dqn_core.networks import NatureCNN, scaled_pixels
+from dqn_core.networks import NatureCNN
 from dqn_core.run import clip_grad_norm
 from dqn_core.td import dqn_loss, td_target
 
@@ -45,16 +45,7 @@ def block_ms(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
-def q_values_last_layer_fp32(q_network: NatureCNN, obs: torch.Tensor) -> torch.Tensor:
-    """A plain (not dueling) Nature CNN's Q-values: conv torso and hidden layer under bf16 autocast, the last layer
-    in fp32 (bf16 keeps 8 bits of mantissa: a Q-value just below 1 moves in steps of 0.004)."""
-    first, relu, last = q_network.head
-    with torch.autocast("cpu", torch.bfloat16):
-        hidden = relu(first(q_network.torso(scaled_pixels(obs))))
-    return last(hidden.float())
-
-
-PRECISIONS = {"fp32": "fp32", "bf16": "bf16 autocast", "bf16_fp32_last": "bf16 autocast, last layer fp32"}
+PRECISIONS = {"fp32": "fp32", "bf16": "bf16 autocast"}
 
 
 def case(channels_last: bool, precision: str):
@@ -75,16 +66,10 @@ def case(channels_last: bool, precision: str):
     discounts = 0.99 * (1.0 - terminated)
 
     def update() -> None:
-        if precision == "bf16_fp32_last":
-            with torch.no_grad():
-                target = td_target(rewards, discounts, q_values_last_layer_fp32(target_network, next_obs))
-            q_sa = q_values_last_layer_fp32(q_network, obs).gather(1, actions.unsqueeze(1)).squeeze(1)
+        with torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
+            target = td_target(rewards, discounts, target_network(next_obs))
+            q_sa = q_network(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
             loss = dqn_loss(q_sa, target, "huber")
-        else:
-            with torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
-                target = td_target(rewards, discounts, target_network(next_obs))
-                q_sa = q_network(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
-                loss = dqn_loss(q_sa, target, "huber")
         optimizer.zero_grad()
         loss.backward()
         clip_grad_norm(q_network.parameters(), 10.0)

@@ -42,6 +42,11 @@ Both networks take the same options:
   ``HiddenState(network)`` is that state for a training loop, with ``reset()`` and a state dict (a
   checkpoint part, so resume continues mid-episode with the same memory).
 
+Every network's last layer (``OutputLinear``, ``NoisyOutputLinear``) computes in fp32 even under
+bf16 autocast (``--bf16``): bf16 keeps 8 bits of mantissa, which would leave Q-values near -100
+(Acrobot's returns) in steps of 0.5, coarser than the gaps between actions. Without autocast it is
+exactly ``nn.Linear`` / ``NoisyLinear``, with the same parameter names.
+
 All carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp", ...}`` or
 ``{"kind": "nature_cnn", ...}``; the distributional and noisy options appear only when used), so
 checkpoints say which architecture they hold; ``build_q_network(config, device)`` makes a fresh
@@ -92,25 +97,48 @@ class NoisyLinear(nn.Module):
         return out + (F.linear(x * self.eps_in, self.weight_sigma) + self.bias_sigma) * self.eps_out
 
 
-Linear = Callable[[int, int], nn.Module]
+class _Fp32Output:
+    """A network's last layer: under autocast it still computes in fp32 (see the module docstring)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return super().forward(x.float())  # type: ignore[misc]
+        return super().forward(x)  # type: ignore[misc]
+
+
+class OutputLinear(_Fp32Output, nn.Linear):
+    """``nn.Linear`` that computes in fp32 under autocast: the last layer of every Q-network here."""
+
+
+class NoisyOutputLinear(_Fp32Output, NoisyLinear):
+    """``NoisyLinear`` that computes in fp32 under autocast."""
+
+
+Linear = Callable[..., nn.Module]  # (in_features, out_features, output=False) -> layer
 
 
 def _linear(noisy: bool, sigma0: float) -> Linear:
-    return (lambda i, o: NoisyLinear(i, o, sigma0)) if noisy else nn.Linear
+    def make(in_features: int, out_features: int, output: bool = False) -> nn.Module:
+        if noisy:
+            return (NoisyOutputLinear if output else NoisyLinear)(in_features, out_features, sigma0)
+        return (OutputLinear if output else nn.Linear)(in_features, out_features)
+    return make
 
 
 class DuelingHead(nn.Module):
     """Splits features into a state value V(s) and advantages A(s, a); Q = V + A - mean_a A (per atom)."""
 
     def __init__(self, in_features: int, n_actions: int, hidden: int | None = None, atoms: int = 1,
-                 linear: Linear = nn.Linear):
+                 linear: Linear | None = None):
         super().__init__()
         self.n_actions, self.atoms = n_actions, atoms
+        linear = linear or _linear(noisy=False, sigma0=0.0)
 
         def stream(out: int) -> nn.Module:
             if hidden is None:
-                return linear(in_features, out)
-            return nn.Sequential(linear(in_features, hidden), nn.ReLU(), linear(hidden, out))
+                return linear(in_features, out, output=True)
+            return nn.Sequential(linear(in_features, hidden), nn.ReLU(), linear(hidden, out, output=True))
 
         self.value = stream(atoms)
         self.advantage = stream(n_actions * atoms)
@@ -187,7 +215,7 @@ class QNetwork(_QValues):
             width = h
         self.torso = nn.Sequential(*layers)
         self.head = DuelingHead(width, n_actions, atoms=atoms, linear=linear) if dueling \
-            else linear(width, n_actions * atoms)
+            else linear(width, n_actions * atoms, output=True)
 
     def _logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.torso(obs.float().flatten(1)))  # (B, obs_dim), or a stack (B, k, n) read as k * n
@@ -236,7 +264,7 @@ class NatureCNN(_QValues):
         if dueling:
             self.head: nn.Module = DuelingHead(features, n_actions, hidden=512, atoms=atoms, linear=linear)
         else:
-            self.head = nn.Sequential(linear(features, 512), nn.ReLU(), linear(512, n_actions * atoms))
+            self.head = nn.Sequential(linear(features, 512), nn.ReLU(), linear(512, n_actions * atoms, output=True))
         self.to(device)
         if torch.device(device).type == "cpu":
             # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: a batch-32 fp32
@@ -277,7 +305,7 @@ class RecurrentQNetwork(nn.Module):
             raise ValueError(f"unknown encoder {encoder!r}: mlp or nature_cnn")
         self.encoder = nn.Sequential(*layers)
         self.lstm = nn.LSTMCell(width, lstm_size)
-        self.head = nn.Linear(lstm_size, n_actions)
+        self.head = OutputLinear(lstm_size, n_actions)
         self.to(device)
 
     def initial_state(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:

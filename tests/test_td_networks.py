@@ -276,3 +276,38 @@ def test_clip_grad_norm_gives_torchs_gradients_bit_for_bit(max_norm):
     for mine, torchs, before in zip(nets[0].parameters(), nets[1].parameters(), grads_before, strict=True):
         assert torch.equal(mine.grad, torchs.grad)
         assert torch.equal(mine.grad, before) == (max_norm == 1e3)  # changed only when the norm was too large
+
+
+@pytest.mark.parametrize("kind", ["mlp", "mlp_dueling", "cnn", "cnn_rainbow", "recurrent"])
+def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
+    from dqn_core.networks import NoisyOutputLinear, OutputLinear, RecurrentQNetwork
+
+    torch.manual_seed(0)
+    if kind.startswith("mlp"):
+        net, obs = QNetwork(4, 3, dueling=kind == "mlp_dueling"), torch.randn(8, 4) * 50
+    elif kind == "recurrent":
+        net, obs = RecurrentQNetwork(3, (4,)), torch.randn(8, 4) * 50
+    else:
+        net = NatureCNN(3, dueling=kind == "cnn_rainbow", atoms=11 if kind == "cnn_rainbow" else 1,
+                        noisy=kind == "cnn_rainbow")
+        obs = torch.randint(0, 256, (8, 4, 84, 84), dtype=torch.uint8)
+    outputs = [m for m in net.modules() if isinstance(m, (OutputLinear, NoisyOutputLinear))]
+    assert len(outputs) == (2 if "dueling" in kind or kind == "cnn_rainbow" else 1)
+    inputs = []
+    hooks = [m.register_forward_hook(lambda m, i, o: inputs.append((i[0], o))) for m in outputs]
+    with torch.no_grad():
+        fp32 = net(obs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            bf16 = net(obs)
+    for h in hooks:
+        h.remove()
+    assert fp32.dtype == bf16.dtype == torch.float32
+    for x, out in inputs[len(outputs):]:  # the autocast pass: bf16 features in, fp32 Q-values (or logits) out
+        assert out.dtype == torch.float32
+        if kind in ("mlp", "mlp_dueling", "cnn"):  # the layers before ran in bf16 (an LSTM cell or a noisy layer's
+            assert x.dtype == torch.bfloat16     # sum with fp32 noise gives fp32)
+    for m in outputs:  # without autocast: the plain layer's numbers, bit for bit
+        x = torch.randn(5, m.in_features)
+        plain = torch.nn.functional.linear(x, m.weight, m.bias) if isinstance(m, OutputLinear) else None
+        if plain is not None:
+            assert torch.equal(m(x), plain)
