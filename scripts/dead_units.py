@@ -11,8 +11,9 @@ observation, runs the noise-free network (eval mode) on them and prints one row 
   after it off from learning.
 - spread: how much the layer's output varies from observation to observation, relative to its
   size (mean over units of the std across observations, divided by the mean absolute output).
-  Near 0 means the layer gives (almost) the same output for every state: the network cannot tell
-  them apart, and its greedy action is the same everywhere.
+  Near 0 means the layer gives (almost) the same output for every state, up to a small variation
+  on top of a large common part: what follows it sees nearly the same input everywhere.
+- mean output: that mean absolute output, to tell a shrinking variation from a growing common part.
 
 Works for the model files and checkpoints of every feed-forward training file.
 """
@@ -54,8 +55,8 @@ def observations(env, steps: int, every: int, seed: int) -> np.ndarray:
     return np.stack(kept)
 
 
-def relu_report(q_network: torch.nn.Module, obs: torch.Tensor) -> list[tuple[str, int, int, float]]:
-    """(ReLU module name, alive units, units, spread) for every ReLU of the network, in forward order."""
+def relu_report(q_network: torch.nn.Module, obs: torch.Tensor) -> list[tuple[str, int, int, float, float]]:
+    """(ReLU module name, alive units, units, spread, mean output) for every ReLU of the network, in forward order."""
     outputs: list[tuple[str, torch.Tensor]] = []
     hooks = [module.register_forward_hook(lambda m, i, out, name=name: outputs.append((name, out.detach())))
              for name, module in q_network.named_modules() if isinstance(module, torch.nn.ReLU)]
@@ -71,7 +72,7 @@ def relu_report(q_network: torch.nn.Module, obs: torch.Tensor) -> list[tuple[str
         alive = int((flat > 0).any(dim=0).sum())
         size = float(flat.abs().mean())
         spread = float(flat.std(dim=0).mean()) / size if size > 0 else 0.0
-        rows.append((name, alive, flat.shape[1], spread))
+        rows.append((name, alive, flat.shape[1], spread, size))
     return rows
 
 
@@ -84,7 +85,7 @@ if __name__ == "__main__":
     obs = torch.from_numpy(observations(env, args.steps, args.every, args.seed))
     env.close()
     print(f"{args.model}: step {saved.get('step', '?')}, {len(obs)} observations of {saved['env_id']}")
-    print("| ReLU | alive units | spread across states |")
-    print("|---|---|---|")
-    for name, alive, units, spread in relu_report(q_network, obs):
-        print(f"| {name} | {alive} of {units} | {spread:.4f} |")
+    print("| ReLU | alive units | spread across states | mean output |")
+    print("|---|---|---|---|")
+    for name, alive, units, spread, size in relu_report(q_network, obs):
+        print(f"| {name} | {alive} of {units} | {spread:.4f} | {size:.4f} |")

@@ -1,0 +1,139 @@
+"""Fresh networks trained offline on one checkpoint's replay data: does each head learn to tell states apart?
+
+    python benchmarks/offline_heads.py --checkpoint <run>/checkpoints/rainbow_atari_100000_steps.pt \
+        --heads dqn c51 --updates 8000
+
+The checkpoint must hold its replay buffer (``--save-buffer``) and be a ``rainbow_atari.py`` one
+(a prioritized 3-step frame buffer). From that fixed data, each head trains a freshly initialized
+Nature CNN (seed 0) with the same optimizer, Rainbow's (Adam, lr 6.25e-5, eps 1.5e-4, clip 10),
+batch 32 sampled by priority, the target network copied every 2,000 updates:
+
+- ``dqn``: scalar Q-values, Huber loss on the 3-step TD target;
+- ``c51``: a 51-atom distribution on [-10, 10], the projected target and cross-entropy, double
+  action selection as in Rainbow (no dueling, no noise);
+- ``c51_dueling``: the same with the dueling head; ``rainbow``: with dueling and noisy layers
+  (``--sigma0``), the noise resampled after every update.
+
+Every ``--every`` updates it prints, for the conv torso's last layer and the head's hidden
+layer(s), what ``scripts/dead_units.py`` prints (alive units, spread across states, mean output)
+on 96 fixed observations of the buffer. With no env in the loop, a head that stays at a low
+spread does so on data that holds what the other heads learn from. Writes
+``benchmarks/results/<--name>.json``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from classic_control import machine  # noqa: E402
+from dead_units import relu_report  # noqa: E402
+
+from dqn_core.checkpoint import load_checkpoint  # noqa: E402
+from dqn_core.experiment import _numpy  # noqa: E402
+from dqn_core.networks import NatureCNN  # noqa: E402
+from dqn_core.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
+from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
+
+HEADS = ("dqn", "c51", "c51_dueling", "rainbow")
+
+
+@dataclass
+class Args:
+    checkpoint: str
+    """a rainbow_atari.py checkpoint written with --save-buffer"""
+    heads: list[str] = field(default_factory=lambda: list(HEADS))
+    """which heads to train, one after the other: dqn, c51, c51_dueling, rainbow"""
+    updates: int = 8000
+    """gradient steps per head"""
+    every: int = 500
+    """updates between two reports"""
+    sigma0: float = 0.5
+    """noise scale of the rainbow head's noisy layers"""
+    name: str = "offline_heads"
+    """results file name, without .json"""
+
+
+def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args: Args) -> list[dict]:
+    torch.manual_seed(0)
+    if head == "dqn":
+        net = NatureCNN(6)
+    else:
+        net = NatureCNN(6, dueling=head != "c51", atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+    target_net = copy.deepcopy(net).requires_grad_(False)
+    optimizer = torch.optim.Adam(net.parameters(), lr=6.25e-5, eps=1.5e-4, fused=True)
+    batch = torch.arange(32)
+    rows = []
+
+    def report(update: int) -> None:
+        net.eval()
+        layers = [r for r in relu_report(net, probe) if r[0] == "torso.5" or r[0].startswith("head")]
+        net.train()
+        rows.append({"update": update, "layers": {n: {"alive": a, "units": u, "spread": round(s, 4),
+                                                      "mean_output": round(m, 4)} for n, a, u, s, m in layers}})
+        print(f"{head:12s} {update:6d} " + "  ".join(f"{n} {a}/{u} spread {s:.3f} mean {m:.3f}"
+                                                   for n, a, u, s, m in layers), flush=True)
+
+    report(0)
+    for update in range(1, args.updates + 1):
+        data = rb.sample(32, 0.4)
+        if head == "dqn":
+            with torch.no_grad():
+                target = td_target(data.rewards, data.discounts, target_net(data.next_obs))
+            loss = dqn_loss(net(data.obs)[batch, data.actions], target, "huber")
+        else:
+            with torch.no_grad():
+                next_action = net(data.next_obs).argmax(dim=1)
+                next_probs = target_net.log_probs(data.next_obs)[batch, next_action].exp()
+                target = categorical_target(data.rewards, data.discounts, next_probs, net.support)
+            loss = categorical_loss(net.log_probs(data.obs)[batch, data.actions], target).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        optimizer.step()
+        if head == "rainbow":
+            net.reset_noise()
+            target_net.reset_noise()
+        if update % 2000 == 0:
+            target_net.load_state_dict(net.state_dict())
+        if update % args.every == 0:
+            report(update)
+    return rows
+
+
+if __name__ == "__main__":
+    torch.set_flush_denormal(True)
+    args = tyro.cli(Args)
+    unknown = sorted(set(args.heads) - set(HEADS))
+    if unknown:
+        sys.exit(f"error: unknown head(s) {unknown}; choose from {list(HEADS)}")
+    saved = load_checkpoint(args.checkpoint)
+    state = saved.get("parts", {}).get("buffer")
+    if state is None or "priorities" not in state:
+        sys.exit(f"error: {args.checkpoint} holds no prioritized replay buffer; use a rainbow_atari.py checkpoint "
+                 "written with --save-buffer")
+    state = _numpy(state)
+    rb = PrioritizedFrameReplayBuffer(int(state["capacity"]), stack=4, gamma=0.99, n_step=3, alpha=0.5, eps=1e-6,
+                                      seed=0)
+    rb.load_state_dict(state)
+    probe = rb.sample(96, 0.4).obs
+    results = {}
+    for head in args.heads:
+        start = time.perf_counter()
+        results[head] = {"reports": train(head, rb, probe, args), "seconds": round(time.perf_counter() - start, 1)}
+    out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
+    out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(),
+                               "checkpoint_step": int(saved["step"]), "updates": args.updates, "results": results},
+                              indent=2) + "\n")
+    print(f"wrote {out}")
