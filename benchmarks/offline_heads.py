@@ -44,6 +44,7 @@ from dqn_core.checkpoint import load_checkpoint  # noqa: E402
 from dqn_core.experiment import _numpy  # noqa: E402
 from dqn_core.networks import NatureCNN  # noqa: E402
 from dqn_core.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
+from dqn_core.run import clip_grad_norm  # noqa: E402
 from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
 
 HEADS = ("dqn", "c51", "c51_dueling", "rainbow")
@@ -100,7 +101,7 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
             loss = categorical_loss(net.log_probs(data.obs)[batch, data.actions], target).mean()
         optimizer.zero_grad()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        clip_grad_norm(net.parameters(), 10.0)
         optimizer.step()
         if head == "rainbow":
             net.reset_noise()

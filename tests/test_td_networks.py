@@ -308,6 +308,5 @@ def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
             assert x.dtype == torch.bfloat16     # sum with fp32 noise gives fp32)
     for m in outputs:  # without autocast: the plain layer's numbers, bit for bit
         x = torch.randn(5, m.in_features)
-        plain = torch.nn.functional.linear(x, m.weight, m.bias) if isinstance(m, OutputLinear) else None
-        if plain is not None:
-            assert torch.equal(m(x), plain)
+        plain = (torch.nn.Linear if isinstance(m, OutputLinear) else NoisyLinear).forward(m, x)
+        assert torch.equal(m(x), plain)
