@@ -310,3 +310,63 @@ def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
         x = torch.randn(5, m.in_features)
         plain = (torch.nn.Linear if isinstance(m, OutputLinear) else NoisyLinear).forward(m, x)
         assert torch.equal(m(x), plain)
+
+
+def _cue_batch(g: torch.Generator, size: int) -> tuple[torch.Tensor, ...]:
+    """A two-stage task whose return distribution follows a cue c = +-1 seen in the observation [c, stage].
+
+    Stage 1 ends the episode: action 0 pays +1 or -1 by a coin flip, action 1 pays 0.5 * c. Stage 0 pays
+    nothing and leads to stage 1 with the same cue, discount 0.5: its return is 0.5 times stage 1's best."""
+    cue = torch.randint(0, 2, (size,), generator=g).float() * 2 - 1
+    stage = torch.randint(0, 2, (size,), generator=g).float()
+    actions = torch.randint(0, 2, (size,), generator=g)
+    coin = torch.randint(0, 2, (size,), generator=g).float() * 2 - 1
+    final = torch.where(actions == 0, coin, 0.5 * cue)
+    rewards = torch.where(stage == 1, final, torch.zeros(size))
+    discounts = torch.where(stage == 1, torch.zeros(size), torch.full((size,), 0.5))
+    obs = torch.stack([cue, stage], dim=1)
+    next_obs = torch.stack([cue, torch.ones(size)], dim=1)
+    return obs, actions, rewards, discounts, next_obs
+
+
+def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
+    """The distributional update as rainbow_atari.py composes it (double action choice, the target network's
+    distribution projected, the cross-entropy) learns each state's distribution, not only its mean: the
+    coin flip's two spikes, the cue's one spike, and stage 0's shrunk copy of stage 1's best action."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    net = QNetwork(2, 2, hidden=(32,), dueling=True, atoms=21, v_min=-2.0, v_max=2.0)  # atoms 0.2 apart
+    target_net = QNetwork(2, 2, hidden=(32,), dueling=True, atoms=21, v_min=-2.0, v_max=2.0)
+    target_net.load_state_dict(net.state_dict())
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2)
+    batch = torch.arange(64)
+    for update in range(600):
+        obs, actions, rewards, discounts, next_obs = _cue_batch(g, 64)
+        with torch.no_grad():
+            next_action = net(next_obs).argmax(dim=1)
+            next_probs = target_net.log_probs(next_obs)[batch, next_action].exp()
+            target = categorical_target(rewards, discounts, next_probs, net.support)
+        loss = categorical_loss(net.log_probs(obs)[batch, actions], target).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if update % 50 == 0:
+            target_net.load_state_dict(net.state_dict())
+    probe = torch.tensor([[1.0, 1.0], [-1.0, 1.0], [1.0, 0.0], [-1.0, 0.0]])
+    with torch.no_grad():
+        probs, q = net.log_probs(probe).exp(), net(probe)
+
+    def mass(p: torch.Tensor, at: float) -> float:  # the probability of the atoms within 0.2 of `at`
+        return float(p[(net.support - at).abs() < 0.21].sum())
+
+    for row in (0, 1):  # the coin flip: two spikes, at -1 and +1, whatever the cue (each batch's flips vary)
+        assert mass(probs[row, 0], 1.0) > 0.3 and mass(probs[row, 0], -1.0) > 0.3
+        assert mass(probs[row, 0], 1.0) + mass(probs[row, 0], -1.0) > 0.95
+    assert mass(probs[0, 1], 0.5) > 0.9 and mass(probs[1, 1], -0.5) > 0.9  # the cue's spike
+    assert q[:2, 1].tolist() == pytest.approx([0.5, -0.5], abs=0.05)
+    assert q[:2].argmax(1).tolist() == [1, 0]
+    # stage 0: cue +1 leads to action 1's spike at 0.5, halved; cue -1 to the coin flip, halved
+    assert mass(probs[2].mean(0), 0.25) > 0.8
+    assert mass(probs[3].mean(0), 0.5) == pytest.approx(0.5, abs=0.1)
+    assert mass(probs[3].mean(0), -0.5) == pytest.approx(0.5, abs=0.1)
+    assert q[2:].mean(1).tolist() == pytest.approx([0.25, 0.0], abs=0.1)
