@@ -6,7 +6,8 @@
 The checkpoint must hold its replay buffer (``--save-buffer``) and be a ``rainbow_atari.py`` one
 (a prioritized 3-step frame buffer). From that fixed data, each head trains a freshly initialized
 Nature CNN (seed 0) with the same optimizer, Rainbow's (Adam, lr 6.25e-5, eps 1.5e-4, clip 10),
-batch 32 sampled by priority, the target network copied every 2,000 updates:
+batch 32 sampled by priority (the heads run one after the other on one sampler, so their batches
+differ), the target network copied every 2,000 updates:
 
 - ``dqn``: scalar Q-values, Huber loss on the 3-step TD target;
 - ``c51``: a 51-atom distribution on [-10, 10], the projected target and cross-entropy, double
@@ -14,9 +15,11 @@ batch 32 sampled by priority, the target network copied every 2,000 updates:
 - ``c51_dueling``: the same with the dueling head; ``rainbow``: with dueling and noisy layers
   (``--sigma0``), the noise resampled after every update.
 
-Every ``--every`` updates it prints, for the conv torso's last layer and the head's hidden
-layer(s), what ``scripts/dead_units.py`` prints (alive units, spread across states, mean output)
-on 96 fixed observations of the buffer. With no env in the loop, a head that stays at a low
+Every ``--every`` updates it prints, on 96 fixed observations of the buffer: the standard deviation
+of max_a Q(s, a) across them (how much the head's values tell states apart), for the distributional
+heads the mean entropy of their return distributions (ln 51 = 3.93 is uniform over the support),
+and for the conv torso's last layer and the head's hidden layer(s) what ``scripts/dead_units.py``
+prints (alive units, spread across states, mean output). With no env in the loop, a head that stays at a low
 spread does so on data that holds what the other heads learn from. Writes
 ``benchmarks/results/<--name>.json``.
 """
@@ -80,11 +83,18 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
     def report(update: int) -> None:
         net.eval()
         layers = [r for r in relu_report(net, probe) if r[0] == "torso.5" or r[0].startswith("head")]
+        with torch.no_grad():
+            value_std = float(net(probe).max(dim=1).values.std())  # how much max_a Q differs between states
+            log_probs = None if head == "dqn" else net.log_probs(probe)
+            entropy = None if log_probs is None else float(-(log_probs.exp() * log_probs).sum(-1).mean())
         net.train()
-        rows.append({"update": update, "layers": {n: {"alive": a, "units": u, "spread": round(s, 4),
-                                                      "mean_output": round(m, 4)} for n, a, u, s, m in layers}})
-        print(f"{head:12s} {update:6d} " + "  ".join(f"{n} {a}/{u} spread {s:.3f} mean {m:.3f}"
-                                                   for n, a, u, s, m in layers), flush=True)
+        rows.append({"update": update, "value_std": round(value_std, 4),
+                     "entropy": None if entropy is None else round(entropy, 3),
+                     "layers": {n: {"alive": a, "units": u, "spread": round(s, 4), "mean_output": round(m, 4)}
+                                for n, a, u, s, m in layers}})
+        shape = "" if entropy is None else f" entropy {entropy:.2f}"
+        print(f"{head:12s} {update:6d} value std {value_std:.4f}{shape}  "
+              + "  ".join(f"{n} {a}/{u} spread {s:.3f} mean {m:.3f}" for n, a, u, s, m in layers), flush=True)
 
     report(0)
     for update in range(1, args.updates + 1):
