@@ -14,10 +14,13 @@ after the other on one sampler, so their batches differ), the target network cop
 - ``c51``: a 51-atom distribution on [-10, 10], the projected target and cross-entropy, double
   action selection as in Rainbow (no dueling, no noise);
 - ``c51_dueling``: the same with the dueling head; ``rainbow``: with dueling and noisy layers
-  (``--sigma0``), the noise resampled after every update.
+  (``--sigma0``), the noise resampled after every update. ``--advantage-scale`` multiplies the
+  initial weights and biases of their advantage stream's output layer.
 
 Every ``--every`` updates it prints, on 96 fixed observations of the buffer: the standard deviation
-of max_a Q(s, a) across them (how much the head's values tell states apart), for the distributional
+of max_a Q(s, a) across them (how much the head's values tell states apart), that of
+Q(s, a) - mean_a Q(s, a) across them averaged over the actions (how much the actions' relative
+values depend on the state: what a greedy policy needs), for the distributional
 heads the mean entropy of their return distributions (ln 51 = 3.93 is uniform over the support),
 and for the conv torso's last layer and the head's hidden layer(s) what ``scripts/dead_units.py``
 prints (alive units, spread across states, mean output). With no env in the loop, a head that stays at a low
@@ -72,6 +75,8 @@ class Args:
     """Adam's learning rate (Rainbow's)"""
     adam_eps: float = 1.5e-4
     """Adam's epsilon (Rainbow's; torch's default is 1e-8)"""
+    advantage_scale: float = 1.0
+    """the dueling heads' advantage output layer starts with its weights and biases times this (1: as built)"""
     name: str = "offline_heads"
     """results file name, without .json"""
 
@@ -82,6 +87,10 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
         net = NatureCNN(n_actions)
     else:
         net = NatureCNN(n_actions, dueling=head != "c51", atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+    if head in ("c51_dueling", "rainbow") and args.advantage_scale != 1.0:
+        with torch.no_grad():
+            for p in net.head.advantage[-1].parameters():
+                p.mul_(args.advantage_scale)
     target_net = copy.deepcopy(net).requires_grad_(False)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, eps=args.adam_eps, fused=True)
     batch = torch.arange(32)
@@ -91,16 +100,19 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
         net.eval()
         layers = [r for r in relu_report(net, probe) if r[0] == "torso.5" or r[0].startswith("head")]
         with torch.no_grad():
-            value_std = float(net(probe).max(dim=1).values.std())  # how much max_a Q differs between states
+            q_values = net(probe)
+            value_std = float(q_values.max(dim=1).values.std())  # how much max_a Q differs between states
+            advantages = q_values - q_values.mean(dim=1, keepdim=True)
+            advantage_std = float(advantages.std(dim=0).mean())  # how much the actions' ranking differs by state
             log_probs = None if head == "dqn" else net.log_probs(probe)
             entropy = None if log_probs is None else float(-(log_probs.exp() * log_probs).sum(-1).mean())
         net.train()
-        rows.append({"update": update, "value_std": round(value_std, 4),
+        rows.append({"update": update, "value_std": round(value_std, 4), "advantage_std": round(advantage_std, 4),
                      "entropy": None if entropy is None else round(entropy, 3),
                      "layers": {n: {"alive": a, "units": u, "spread": round(s, 4), "mean_output": round(m, 4)}
                                 for n, a, u, s, m in layers}})
         shape = "" if entropy is None else f" entropy {entropy:.2f}"
-        print(f"{head:12s} {update:6d} value std {value_std:.4f}{shape}  "
+        print(f"{head:12s} {update:6d} value std {value_std:.4f} advantage std {advantage_std:.4f}{shape}  "
               + "  ".join(f"{n} {a}/{u} spread {s:.3f} mean {m:.3f}" for n, a, u, s, m in layers), flush=True)
 
     report(0)
