@@ -11,6 +11,7 @@ after the other on one sampler, so their batches differ), the target network cop
 ``--target-every`` updates (2,000):
 
 - ``dqn``: scalar Q-values, Huber loss on the 3-step TD target;
+- ``dqn_dueling``: the same with the dueling head (a value and an advantage stream);
 - ``c51``: a 51-atom distribution on [-10, 10], the projected target and cross-entropy, double
   action selection as in Rainbow (no dueling, no noise);
 - ``c51_dueling``: the same with the dueling head; ``rainbow``: with dueling and noisy layers
@@ -54,7 +55,7 @@ from dqn_core.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
 from dqn_core.run import clip_grad_norm  # noqa: E402
 from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
 
-HEADS = ("dqn", "c51", "c51_dueling", "rainbow")
+HEADS = ("dqn", "dqn_dueling", "c51", "c51_dueling", "rainbow")
 
 
 @dataclass
@@ -62,7 +63,7 @@ class Args:
     checkpoint: str
     """a rainbow_atari.py checkpoint written with --save-buffer"""
     heads: list[str] = field(default_factory=lambda: list(HEADS))
-    """which heads to train, one after the other: dqn, c51, c51_dueling, rainbow"""
+    """which heads to train, one after the other: dqn, dqn_dueling, c51, c51_dueling, rainbow"""
     updates: int = 8000
     """gradient steps per head"""
     every: int = 500
@@ -83,11 +84,12 @@ class Args:
 
 def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args: Args, n_actions: int) -> list[dict]:
     torch.manual_seed(0)
-    if head == "dqn":
-        net = NatureCNN(n_actions)
+    scalar = head in ("dqn", "dqn_dueling")
+    if scalar:
+        net = NatureCNN(n_actions, dueling=head == "dqn_dueling")
     else:
         net = NatureCNN(n_actions, dueling=head != "c51", atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
-    if head in ("c51_dueling", "rainbow") and args.advantage_scale != 1.0:
+    if head != "dqn" and head != "c51" and args.advantage_scale != 1.0:
         with torch.no_grad():
             for p in net.head.advantage[-1].parameters():
                 p.mul_(args.advantage_scale)
@@ -104,7 +106,7 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
             value_std = float(q_values.max(dim=1).values.std())  # how much max_a Q differs between states
             advantages = q_values - q_values.mean(dim=1, keepdim=True)
             advantage_std = float(advantages.std(dim=0).mean())  # how much the actions' ranking differs by state
-            log_probs = None if head == "dqn" else net.log_probs(probe)
+            log_probs = None if scalar else net.log_probs(probe)
             entropy = None if log_probs is None else float(-(log_probs.exp() * log_probs).sum(-1).mean())
         net.train()
         rows.append({"update": update, "value_std": round(value_std, 4), "advantage_std": round(advantage_std, 4),
@@ -118,7 +120,7 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
     report(0)
     for update in range(1, args.updates + 1):
         data = rb.sample(32, 0.4)
-        if head == "dqn":
+        if scalar:
             with torch.no_grad():
                 target = td_target(data.rewards, data.discounts, target_net(data.next_obs))
             loss = dqn_loss(net(data.obs)[batch, data.actions], target, "huber")
