@@ -84,12 +84,12 @@ class Args:
 
 def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args: Args, n_actions: int) -> list[dict]:
     torch.manual_seed(0)
-    scalar = head in ("dqn", "dqn_dueling")
+    scalar, dueling = head in ("dqn", "dqn_dueling"), head not in ("dqn", "c51")
     if scalar:
-        net = NatureCNN(n_actions, dueling=head == "dqn_dueling")
+        net = NatureCNN(n_actions, dueling=dueling)
     else:
-        net = NatureCNN(n_actions, dueling=head != "c51", atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
-    if head != "dqn" and head != "c51" and args.advantage_scale != 1.0:
+        net = NatureCNN(n_actions, dueling=dueling, atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+    if dueling and args.advantage_scale != 1.0:
         with torch.no_grad():
             for p in net.head.advantage[-1].parameters():
                 p.mul_(args.advantage_scale)
