@@ -1,12 +1,15 @@
-"""The Nature-CNN update with its input scaled out of place (``obs.float() / 255``) and in place (``scaled_pixels``).
+"""The Nature-CNN update with its input scaled out of place (``obs.float() / 255``), in place, and in place into NHWC.
 
     python benchmarks/pixel_scaling.py
 
 dqn_atari's update (target forward, online forward, Huber loss, backward, clip at 10, fused Adam)
-on one batch of 32 random frame stacks. The two scalings swap in and out of ``dqn_core.networks``
-in the same process, 8 interleaved blocks of 20 updates each after 3 warm-up updates; the table
-gives each one's best and median block, and checks that both give the same Q-values bit for bit.
-Writes ``benchmarks/results/pixel_scaling.json``.
+on one batch of 32 random frame stacks. The scalings swap in and out of ``dqn_core.networks`` in
+the same process, 8 interleaved blocks of 20 updates each after 3 warm-up updates: the division
+out of place, ``scaled_pixels`` into a tensor of the input's NCHW layout (before the channels-last
+copy), and ``scaled_pixels`` as ``NatureCNN`` calls it now, writing the NHWC layout its conv
+weights have. The table gives each one's best and median block, and checks that all give the same
+Q-values bit for bit.
+Writes ``benchmarks/results/pixel_scaling.json`` (``pixel_scaling_1thread.json`` with ``OMP_NUM_THREADS=1``).
 """
 
 from __future__ import annotations
@@ -27,7 +30,12 @@ import dqn_core.networks as networks  # noqa: E402
 from dqn_core.td import dqn_loss, td_target  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SCALINGS = {"obs.float() / 255 (before)": lambda obs: obs.float() / 255.0, "scaled_pixels": networks.scaled_pixels}
+SCALED = networks.scaled_pixels
+SCALINGS = {
+    "obs.float() / 255": lambda obs, channels_last=False: obs.float() / 255.0,
+    "scaled_pixels, NCHW copy": lambda obs, channels_last=False: SCALED(obs),
+    "scaled_pixels, channels-last copy (NatureCNN now)": SCALED,
+}
 
 if __name__ == "__main__":
     torch.set_flush_denormal(True)
@@ -61,14 +69,16 @@ if __name__ == "__main__":
             for _ in range(20):
                 update()
             blocks[name].append((time.perf_counter() - start) / 20 * 1e3)
-    same = torch.equal(*q_values.values())
+    same = all(torch.equal(q, q_values[name]) for q in q_values.values())
     print("| scaling | best block (ms per update) | median block |\n|---|---|---|")
     for name, times in blocks.items():
         print(f"| {name} | {min(times):.2f} | {statistics.median(times):.2f} |")
     print(f"\nthe same Q-values bit for bit: {same}")
-    out = ROOT / "benchmarks" / "results" / "pixel_scaling.json"
-    out.write_text(json.dumps({"command": "python benchmarks/pixel_scaling.py", "machine": machine(),
-                               "threads": torch.get_num_threads(), "same_q_values": same,
+    threads = torch.get_num_threads()
+    out = ROOT / "benchmarks" / "results" / ("pixel_scaling.json" if threads > 1 else "pixel_scaling_1thread.json")
+    command = ("" if threads > 1 else "OMP_NUM_THREADS=1 ") + "python benchmarks/pixel_scaling.py"
+    out.write_text(json.dumps({"command": command, "machine": machine(),
+                               "threads": threads, "same_q_values": same,
                                "ms_per_update": {k: [round(t, 3) for t in v] for k, v in blocks.items()}},
                               indent=2) + "\n")
     print(f"wrote {out}")

@@ -9,7 +9,7 @@
   36x36; ``nature_features`` gives the flat size, 3136 for 84x84); ``forward`` casts to float and
   scales by 1/255 itself. It is built on ``device``; on the CPU its conv weights are stored
   channels-last, the layout oneDNN computes convolutions in (measured faster there; other devices
-  keep torch's default layout).
+  keep torch's default layout), and the scaled input batch is then written channels-last too.
 - ``DuelingHead(in_features, n_actions, hidden=None, atoms=1)``: ``Q = V + A - mean(A)`` (Wang et
   al. 2016), per atom when distributional. Subtracting the mean advantage makes V identifiable:
   ``V(s) == Q(s, .).mean()``.
@@ -221,11 +221,16 @@ class QNetwork(_QValues):
         return self.head(self.torso(obs.float().flatten(1)))  # (B, obs_dim), or a stack (B, k, n) read as k * n
 
 
-def scaled_pixels(obs: torch.Tensor) -> torch.Tensor:
+def scaled_pixels(obs: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
     """uint8 pixels as float32 in [0, 1]: the numbers of ``obs.float() / 255``, divided in place in a fresh copy.
 
     It saves the second batch-sized tensor of the out-of-place division: a batch-32 Nature-CNN update took 17.44
-    instead of 18.50 ms here (benchmarks/pixel_scaling.py). The input is never modified."""
+    instead of 18.50 ms here (benchmarks/pixel_scaling.py). The input is never modified. ``channels_last`` writes
+    the copy of a ``(B, C, H, W)`` batch in NHWC order: a convolution with channels-last weights would otherwise
+    make that reordered copy itself, every call (the same values either way)."""
+    if channels_last and obs.dim() == 4:
+        return torch.empty(obs.shape, dtype=torch.float32, device=obs.device,
+                           memory_format=torch.channels_last).copy_(obs).div_(255.0)
     return obs.to(torch.float32, copy=True).div_(255.0)
 
 
@@ -274,7 +279,8 @@ class NatureCNN(_QValues):
     def _logits(self, obs: torch.Tensor) -> torch.Tensor:
         if obs.dim() == 5:  # a stack of color frames (B, k, 3, H, W) is read as 3k channels
             obs = obs.flatten(1, 2)
-        return self.head(self.torso(scaled_pixels(obs)))
+        channels_last = self.torso[0].weight.is_contiguous(memory_format=torch.channels_last)
+        return self.head(self.torso(scaled_pixels(obs, channels_last)))
 
 
 class RecurrentQNetwork(nn.Module):

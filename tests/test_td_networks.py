@@ -88,6 +88,25 @@ def test_scaled_pixels_are_exactly_the_out_of_place_division_and_leave_the_input
     assert torch.equal(floats, kept)
 
 
+def test_channels_last_scaling_gives_the_nchw_network_exactly():
+    frames = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    nhwc = scaled_pixels(frames, channels_last=True)
+    assert nhwc.is_contiguous(memory_format=torch.channels_last) and not nhwc.is_contiguous()
+    assert torch.equal(nhwc, frames.float() / 255.0)
+    torch.manual_seed(0)
+    net = NatureCNN(6)
+    assert net.torso[0].weight.is_contiguous(memory_format=torch.channels_last)  # the CPU layout: the fast path runs
+
+    def q_and_grads(q: torch.Tensor) -> list[torch.Tensor]:
+        net.zero_grad()
+        q.square().sum().backward()
+        return [q.detach()] + [p.grad.clone() for p in net.parameters()]
+
+    fast = q_and_grads(net(frames))  # NatureCNN scales into channels-last itself
+    plain = q_and_grads(net.head(net.torso(frames.float() / 255.0)))  # the same layers on the NCHW batch
+    assert all(torch.equal(a, b) for a, b in zip(fast, plain, strict=True))
+
+
 def test_dueling_advantages_have_zero_mean_and_value_is_identifiable():
     torch.manual_seed(0)
     head = DuelingHead(5, 4)
