@@ -389,3 +389,42 @@ def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
     assert mass(probs[3].mean(0), 0.5) == pytest.approx(0.5, abs=0.1)
     assert mass(probs[3].mean(0), -0.5) == pytest.approx(0.5, abs=0.1)
     assert q[2:].mean(1).tolist() == pytest.approx([0.25, 0.0], abs=0.1)
+
+
+def test_the_peer_benchmark_reads_a_kaixhin_state_dict_as_the_same_network(tmp_path, monkeypatch):
+    """benchmarks/peer_rainbow_units.py: Kaixhin's parameter names map onto ours, nothing left over or lost."""
+    import importlib.util
+    import sys
+
+    from dqn_core.errors import UsageError
+    from tests.helpers import ROOT
+
+    monkeypatch.setattr(sys, "path", list(sys.path))  # it puts benchmarks/ and scripts/ on the path
+    spec = importlib.util.spec_from_file_location("peer_rainbow_units", ROOT / "benchmarks" / "peer_rainbow_units.py")
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "peer_rainbow_units", bench)
+    spec.loader.exec_module(bench)
+    torch.manual_seed(3)
+    ours = NatureCNN(6, dueling=True, atoms=51, noisy=True, sigma0=0.1).eval()
+    theirs_names = {v: k for k, v in bench.PEER_NAMES.items()}
+    peer_state = {}
+    for name, value in ours.state_dict().items():
+        if name == "support":
+            continue  # Kaixhin keeps the support in the agent, not the network
+        module, leaf = name.rsplit(".", 1)
+        leaf = {"eps_in": "weight_epsilon", "eps_out": "bias_epsilon"}.get(leaf, leaf)  # never read: eval mode
+        peer_state[f"{theirs_names[module]}.{leaf}"] = value.clone()
+    torch.save(peer_state, tmp_path / "checkpoint.pth")
+    frames = torch.randint(0, 256, (4, 4, 84, 84), dtype=torch.uint8)
+    read = bench.peer_network(str(tmp_path / "checkpoint.pth"), 6)
+    assert not read.training
+    with torch.no_grad():
+        assert torch.equal(read(frames), ours(frames))
+        fresh = NatureCNN(6, dueling=True, atoms=51, noisy=True).eval()
+        assert not torch.equal(fresh(frames), ours(frames))  # so the equality above is the copied weights'
+    torch.save({**peer_state, "fc_h_x.weight_mu": torch.zeros(1)}, tmp_path / "other.pth")
+    with pytest.raises(UsageError, match="fc_h_x.weight_mu is not a parameter"):
+        bench.peer_network(str(tmp_path / "other.pth"), 6)
+    torch.save({k: v for k, v in peer_state.items() if k != "fc_z_a.bias_mu"}, tmp_path / "short.pth")
+    with pytest.raises(UsageError, match="no value for head.advantage.2.bias_mu"):
+        bench.peer_network(str(tmp_path / "short.pth"), 6)
