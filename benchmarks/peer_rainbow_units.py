@@ -14,7 +14,7 @@ buffers left out. Every network sees the same observations, those dead_units.py 
 steps of ``--env-id`` through our wrappers (``dqn_core.atari``), every ``--every``-th kept. Kaixhin's env
 max-pools its two last frames after resizing them rather than before; the observations here are ours.
 
-Prints one table per layer and writes ``benchmarks/results/<name>.json``.
+Prints one table, a row per network and a column per ReLU, and writes ``benchmarks/results/<name>.json``.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ if __name__ == "__main__":
     networks = [(label, "Kaixhin/Rainbow", path) for label, path in map(labelled, args.peer)]
     networks += [(label, "ours", path) for label, path in map(labelled, args.ours)]
     if not networks:
-        raise SystemExit("error: give at least one --peer or --ours LABEL=PATH")
+        raise UsageError("give at least one --peer or --ours LABEL=PATH")
     env = make_atari_env(args.env_id, seed=args.seed, frame_stack=4)
     n_actions = int(env.action_space.n)
     obs = torch.from_numpy(observations(env, args.steps, args.every, args.seed))
