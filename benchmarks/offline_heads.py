@@ -76,6 +76,8 @@ class Args:
     """Adam's learning rate (Rainbow's)"""
     adam_eps: float = 1.5e-4
     """Adam's epsilon (Rainbow's; torch's default is 1e-8)"""
+    warmup: int = 0
+    """updates over which Adam's learning rate rises linearly to ``lr``, from ``lr / warmup`` (0: no warmup)"""
     advantage_scale: float = 1.0
     """the dueling heads' advantage output layer starts with its weights and biases times this (1: as built)"""
     name: str = "offline_heads"
@@ -130,6 +132,9 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
                 next_probs = target_net.log_probs(data.next_obs)[batch, next_action].exp()
                 target = categorical_target(data.rewards, data.discounts, next_probs, net.support)
             loss = categorical_loss(net.log_probs(data.obs)[batch, data.actions], target).mean()
+        if args.warmup:
+            for group in optimizer.param_groups:
+                group["lr"] = args.lr * min(1.0, update / args.warmup)
         optimizer.zero_grad()
         loss.backward()
         clip_grad_norm(net.parameters(), 10.0)
