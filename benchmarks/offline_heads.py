@@ -78,6 +78,8 @@ class Args:
     """Adam's epsilon (Rainbow's; torch's default is 1e-8)"""
     warmup: int = 0
     """updates over which Adam's learning rate rises linearly to ``lr``, from ``lr / warmup`` (0: no warmup)"""
+    hidden_bias: float | None = None
+    """start the head's hidden-layer biases at this value instead of torch's uniform draw (None: as built)"""
     advantage_scale: float = 1.0
     """the dueling heads' advantage output layer starts with its weights and biases times this (1: as built)"""
     name: str = "offline_heads"
@@ -95,6 +97,11 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
         with torch.no_grad():
             for p in net.head.advantage[-1].parameters():
                 p.mul_(args.advantage_scale)
+    if args.hidden_bias is not None:
+        hidden = [net.head.value[0], net.head.advantage[0]] if dueling else [net.head[0]]
+        with torch.no_grad():
+            for layer in hidden:
+                (layer.bias_mu if head == "rainbow" else layer.bias).fill_(args.hidden_bias)
     target_net = copy.deepcopy(net).requires_grad_(False)
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, eps=args.adam_eps, fused=True)
     batch = torch.arange(32)
