@@ -78,6 +78,8 @@ class Args:
     """Adam's epsilon (Rainbow's; torch's default is 1e-8)"""
     warmup: int = 0
     """updates over which Adam's learning rate rises linearly to ``lr``, from ``lr / warmup`` (0: no warmup)"""
+    head_lr_scale: float = 1.0
+    """the head's learning rate is ``lr`` times this; the torso keeps ``lr`` (1: one rate for the whole network)"""
     hidden_bias: float | None = None
     """start the head's hidden-layer biases at this value instead of torch's uniform draw (None: as built)"""
     advantage_scale: float = 1.0
@@ -103,7 +105,10 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
             for layer in hidden:
                 (layer.bias_mu if head == "rainbow" else layer.bias).fill_(args.hidden_bias)
     target_net = copy.deepcopy(net).requires_grad_(False)
-    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, eps=args.adam_eps, fused=True)
+    groups = [{"params": list(net.torso.parameters()), "base_lr": args.lr},
+              {"params": list(net.head.parameters()), "base_lr": args.lr * args.head_lr_scale}]
+    optimizer = torch.optim.Adam([{**g, "lr": g["base_lr"]} for g in groups], lr=args.lr, eps=args.adam_eps,
+                                 fused=True)
     batch = torch.arange(32)
     rows = []
 
@@ -141,7 +146,7 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
             loss = categorical_loss(net.log_probs(data.obs)[batch, data.actions], target).mean()
         if args.warmup:
             for group in optimizer.param_groups:
-                group["lr"] = args.lr * min(1.0, update / args.warmup)
+                group["lr"] = group["base_lr"] * min(1.0, update / args.warmup)
         optimizer.zero_grad()
         loss.backward()
         clip_grad_norm(net.parameters(), 10.0)
