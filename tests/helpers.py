@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import runpy
 import subprocess
@@ -44,3 +45,12 @@ def run_in_process(script: str, *args: str) -> None:
         sys.argv, sys.excepthook = saved_argv, saved_hook  # parse_args installs its one-line hook
         torch.set_flush_denormal(False)  # the training files flush denormals; the rest of the suite must not
 
+
+def load_benchmark(name: str, monkeypatch):
+    """``benchmarks/<name>.py`` as a module, its imports and path changes undone after the test."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, bench)  # its dataclasses look themselves up there
+    monkeypatch.setattr(sys, "path", list(sys.path))  # it puts benchmarks/ (and scripts/) on the path
+    spec.loader.exec_module(bench)
+    return bench

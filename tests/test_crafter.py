@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -21,7 +19,7 @@ from dqn_core.crafter import (
     summarize,
     training_summary,
 )
-from tests.helpers import ATARI_TINY, ROOT, run, run_in_process
+from tests.helpers import ATARI_TINY, load_benchmark, run, run_in_process
 
 
 def test_shapes_gray_and_color():
@@ -122,11 +120,7 @@ def test_rainbow_on_crafter_reports_the_score_and_resumes_with_its_priorities(tm
 
 def test_the_random_play_benchmark_counts_each_ended_episode_once(monkeypatch):
     """benchmarks/crafter_random.py: its rates are the share of ended episodes, its score the formula's."""
-    spec = importlib.util.spec_from_file_location("crafter_random", ROOT / "benchmarks" / "crafter_random.py")
-    bench = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "crafter_random", bench)  # its dataclass looks itself up there
-    monkeypatch.setattr(sys, "path", list(sys.path))  # it puts benchmarks/ on the path
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("crafter_random", monkeypatch)
     result = bench.main(bench.Args(steps=600, seed=3))
     assert result["episodes"] >= 1 and sorted(result["success_rates"]) == sorted(achievements())
     share = 100.0 / result["episodes"]  # each rate is a whole number of episodes out of them

@@ -7,9 +7,11 @@ import math
 import pytest
 import torch
 
+from dqn_core.errors import UsageError
 from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe, scaled_pixels
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
+from tests.helpers import load_benchmark
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
 # Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps):
@@ -393,17 +395,7 @@ def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
 
 def test_the_peer_benchmark_reads_a_kaixhin_state_dict_as_the_same_network(tmp_path, monkeypatch):
     """benchmarks/peer_rainbow_units.py: Kaixhin's parameter names map onto ours, nothing left over or lost."""
-    import importlib.util
-    import sys
-
-    from dqn_core.errors import UsageError
-    from tests.helpers import ROOT
-
-    monkeypatch.setattr(sys, "path", list(sys.path))  # it puts benchmarks/ and scripts/ on the path
-    spec = importlib.util.spec_from_file_location("peer_rainbow_units", ROOT / "benchmarks" / "peer_rainbow_units.py")
-    bench = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "peer_rainbow_units", bench)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("peer_rainbow_units", monkeypatch)
     torch.manual_seed(3)
     ours = NatureCNN(6, dueling=True, atoms=51, noisy=True, sigma0=0.1).eval()
     theirs_names = {v: k for k, v in bench.PEER_NAMES.items()}
