@@ -53,6 +53,8 @@ class Args:
     """Adam learning rate (the paper's 0.0000625), > 0"""
     adam_eps: float = 1.5e-4
     """Adam's epsilon (the paper's 1.5e-4), > 0"""
+    head_lr_scale: float = 1.0
+    """learning rate of the fully connected head: --learning-rate times this, > 0 (1: one rate, the paper's)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity in transitions (the paper's 1M: ~7.2 GB), >= 1"""
     gamma: float = 0.99
@@ -120,8 +122,10 @@ if __name__ == "__main__":
 
     q_network = NatureCNN(n_actions, in_channels=args.frame_stack, dueling=True, atoms=args.atoms, v_min=args.v_min,
                           v_max=args.v_max, noisy=True, sigma0=args.noisy_sigma0, device=device)
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps,
-                                 fused=fused_adam(device))
+    head_lr = args.learning_rate * args.head_lr_scale
+    optimizer = torch.optim.Adam([{"params": q_network.torso.parameters()},
+                                  {"params": q_network.head.parameters(), "lr": head_lr}],
+                                 lr=args.learning_rate, eps=args.adam_eps, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
     rb = PrioritizedFrameReplayBuffer(args.buffer_size, stack=args.frame_stack, gamma=args.gamma, n_step=args.n_step,

@@ -118,6 +118,7 @@ RANGES: dict[str, Range] = {
     "per_beta0": UNIT,
     "per_eps": Range(0, above=True),
     "adam_eps": Range(0, above=True),
+    "head_lr_scale": Range(0, above=True),
     "atoms": Range(2, 1001),
     "v_min": Range(-1e6, 1e6),
     "v_max": Range(-1e6, 1e6),

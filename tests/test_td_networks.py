@@ -7,11 +7,12 @@ import math
 import pytest
 import torch
 
+from dqn_core.checkpoint import load_checkpoint
 from dqn_core.errors import UsageError
 from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe, scaled_pixels
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
-from tests.helpers import load_benchmark
+from tests.helpers import ATARI_TINY, load_benchmark, run_in_process
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
 # Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps):
@@ -420,3 +421,15 @@ def test_the_peer_benchmark_reads_a_kaixhin_state_dict_as_the_same_network(tmp_p
     torch.save({k: v for k, v in peer_state.items() if k != "fc_z_a.bias_mu"}, tmp_path / "short.pth")
     with pytest.raises(UsageError, match="no value for head.advantage.2.bias_mu"):
         bench.peer_network(str(tmp_path / "short.pth"), 6)
+
+
+def test_rainbow_head_lr_scale_gives_the_fully_connected_head_its_own_rate(tmp_path):
+    run_in_process("algos/rainbow_atari.py", *ATARI_TINY, "--head-lr-scale", "0.25", "--output-dir", str(tmp_path),
+                   "--run-name", "r")
+    optimizer = load_checkpoint(tmp_path / "r" / "checkpoints" / "rainbow_atari_240_steps.pt")["parts"]["optimizer"]
+    net = NatureCNN(6, dueling=True, atoms=51, noisy=True)
+    torso, head = len(list(net.torso.parameters())), len(list(net.head.parameters()))
+    groups = optimizer["param_groups"]
+    assert [g["lr"] for g in groups] == [6.25e-5, 6.25e-5 * 0.25]
+    assert [g["params"] for g in groups] == [list(range(torso)), list(range(torso, torso + head))]
+    assert torso + head == len(list(net.parameters())) and len(optimizer["state"]) == torso + head
