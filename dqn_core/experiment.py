@@ -303,6 +303,14 @@ class Experiment:
         if self.env_restored and not state_fits(env, _numpy(parts["env"])):
             raise CheckpointError(f"{path} holds the env state of differently built wrappers (an older dqn version?); "
                                   "resume it with the version that wrote it")
+        for name, part in self.parts.items():
+            if isinstance(part, torch.optim.Optimizer):
+                saved_groups = [len(g["params"]) for g in parts[name]["param_groups"]]
+                groups = [len(g["params"]) for g in part.param_groups]
+                if saved_groups != groups:
+                    raise CheckpointError(f"{path} holds an optimizer with parameter groups of {saved_groups} "
+                                          f"tensors, this run's has {groups} (an older dqn version?); resume it with "
+                                          "the version that wrote it")
         self._check_run_folder(path, step)
         self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
 

@@ -166,7 +166,21 @@ def test_a_checkpoint_of_the_older_layout_is_refused_in_one_line(tmp_path):
         run_in_process("algos/dqn_cartpole.py", "--resume", str(tmp_path / "v1.pt"), "--output-dir", str(tmp_path))
 
 
-# -- run folders ----------------------------------------------------------------------------------------------------
+def test_a_checkpoint_whose_optimizer_has_other_parameter_groups_is_refused_in_one_line(tmp_path):
+    """rainbow_atari.py's optimizer had one group before --head-lr-scale and has two since."""
+    tiny = ["--total-timesteps", "300", "--learning-starts", "100", "--batch-size", "32", "--buffer-size", "300",
+            "--eval-freq", "0", "--eval-episodes", "1", "--checkpoint-freq", "200", "--output-dir", str(tmp_path)]
+    run_in_process("algos/dqn_cartpole.py", *tiny, "--run-name", "a")
+    saved = load_checkpoint(tmp_path / "a" / "checkpoints" / "dqn_cartpole_200_steps.pt")
+    group = saved["parts"]["optimizer"]["param_groups"][0]
+    saved["parts"]["optimizer"]["param_groups"] = [dict(group, params=group["params"][:2]),
+                                                   dict(group, params=group["params"][2:])]
+    save_checkpoint(tmp_path / "split.pt", saved)
+    with pytest.raises(CheckpointError, match=r"split.pt holds an optimizer with parameter groups of \[2, 4\] "
+                                              r"tensors, this run's has \[6\] \(an older dqn version\?\); resume"):
+        run_in_process("algos/dqn_cartpole.py", "--resume", str(tmp_path / "split.pt"), "--run-name", "b")
+    assert not (tmp_path / "b").exists()
+
 
 def test_resume_never_overwrites_later_training(base_runs, tmp_path, capsys):
     """An earlier checkpoint branches off only into a new folder; the latest one continues its own run."""
