@@ -182,6 +182,8 @@ def test_a_checkpoint_whose_optimizer_has_other_parameter_groups_is_refused_in_o
     assert not (tmp_path / "b").exists()
 
 
+# -- run folders ----------------------------------------------------------------------------------------------------
+
 def test_resume_never_overwrites_later_training(base_runs, tmp_path, capsys):
     """An earlier checkpoint branches off only into a new folder; the latest one continues its own run."""
     source = base_runs / "dqn_cartpole"
