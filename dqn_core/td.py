@@ -74,7 +74,9 @@ def categorical_target(rewards: torch.Tensor, discounts: torch.Tensor, next_prob
     support = support.float()
     v_min, v_max, atoms = support[0], support[-1], support.numel()
     moved = (rewards.float()[:, None] + discounts.float()[:, None] * support[None, :]).clamp(v_min, v_max)
-    position = (moved - v_min) / ((v_max - v_min) / (atoms - 1))  # in units of atoms, in [0, atoms - 1]
+    # In units of atoms. Rounding can put the top atom a hair above atoms - 1 (e.g. linspace(-28.8, 1.0, 51)), which
+    # would index past the end: the clamp keeps every position on the support.
+    position = ((moved - v_min) / ((v_max - v_min) / (atoms - 1))).clamp(0, atoms - 1)
     lower, upper = position.floor().long(), position.ceil().long()
     next_probs = next_probs.float()
     target = torch.zeros_like(next_probs)

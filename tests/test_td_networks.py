@@ -6,6 +6,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.errors import UsageError
@@ -212,6 +214,53 @@ def test_categorical_target_matches_a_naive_loop_and_keeps_the_mean(atoms):
     unclipped = ((rewards[:, None] + discounts[:, None] * support).abs() <= 10).all(dim=1)
     scalar = rewards + discounts * (next_probs * support).sum(1)
     torch.testing.assert_close((target * support).sum(1)[unclipped], scalar[unclipped], atol=1e-4, rtol=0)
+
+
+@st.composite
+def supports(draw):
+    """A support the flags allow (``--v-min`` < ``--v-max`` in [-1e6, 1e6], 2 to 1001 atoms): asymmetric, narrow or
+    wide, with the values typed on a command line (a few decimals) as often as arbitrary floats."""
+    atoms = draw(st.sampled_from([2, 3, 11, 51, 101, 1001]) | st.integers(2, 1001))
+    scale = draw(st.sampled_from([1e-2, 1.0, 10.0, 100.0, 1e4, 1e6]))
+    a = draw(st.floats(-scale, scale, allow_nan=False).map(lambda x: round(x, 1) if scale >= 1 else x))
+    b = draw(st.floats(-scale, scale, allow_nan=False).map(lambda x: round(x, 1) if scale >= 1 else x))
+    v_min, v_max = min(a, b), max(a, b)
+    assume(v_max - v_min > 1e-3 * max(1.0, abs(v_min), abs(v_max)))
+    return torch.linspace(v_min, v_max, atoms)
+
+
+@settings(max_examples=300, deadline=None)
+@given(support=supports(), seed=st.integers(0, 2**31 - 1))
+def test_categorical_target_stays_on_any_support_the_flags_allow(support, seed):
+    """No index past the last atom (float rounding once put the top atom at atoms - 1 + eps), each target sums to
+    1, and where nothing is clipped its mean is the scalar TD target."""
+    gen = torch.Generator().manual_seed(seed)
+    atoms, v_min, v_max = support.numel(), support[0].item(), support[-1].item()
+    width = v_max - v_min
+    next_probs = torch.softmax(3 * torch.randn(32, atoms, generator=gen), dim=1)
+    next_probs[0] = 0
+    next_probs[0, -1] = 1  # all on the top atom: the case that indexed past the end
+    discounts = torch.rand(32, generator=gen) * (torch.rand(32, generator=gen) > 0.2)
+    discounts[:4] = torch.tensor([1.0, 1.0, 0.99, 0.0])
+    rewards = v_min + width * (torch.rand(32, generator=gen) * 1.4 - 0.2)  # some clipped at either end
+    rewards[1] = 0.0  # discount 1 and reward 0: the support maps onto itself
+    target = categorical_target(rewards, discounts, next_probs, support)
+    assert target.shape == (32, atoms) and (target >= 0).all()
+    torch.testing.assert_close(target.sum(1), torch.ones(32), atol=1e-5, rtol=0)
+    moved = rewards.double()[:, None] + discounts.double()[:, None] * support.double()
+    unclipped = ((moved >= v_min) & (moved <= v_max)).all(dim=1)
+    scalar = rewards.double() + discounts.double() * (next_probs.double() * support.double()).sum(1)
+    mean = (target.double() * support.double()).sum(1)
+    scale = max(abs(v_min), abs(v_max))
+    torch.testing.assert_close(mean[unclipped], scalar[unclipped], atol=1e-4 * scale + 1e-5, rtol=0)
+
+
+def test_categorical_target_on_the_support_that_indexed_past_its_end():
+    support = torch.linspace(-28.8, 1.0, 51)
+    next_probs = torch.zeros(1, 51)
+    next_probs[0, -1] = 1.0
+    target = categorical_target(torch.tensor([0.0]), torch.tensor([1.0]), next_probs, support)
+    assert target[0, -1].item() == pytest.approx(1.0, abs=1e-5)
 
 
 def test_a_one_atom_distribution_gives_the_scalar_td_target():
