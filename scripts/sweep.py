@@ -10,7 +10,9 @@ Every flag after the training file goes to it. A flag given several values is an
 ``--hidden "64 64" "256 256"`` is an axis of two values. A flag with no value (``--save-buffer``)
 goes to every trial. These flags belong to the sweep itself: ``--output-dir`` (default
 ``sweeps``), ``--name`` (default: the file and the time), ``--address`` (a Ray cluster; default
-``RAY_ADDRESS``, else a Ray started here with one CPU per trial), ``--max-concurrent`` (default:
+``RAY_ADDRESS``, else a Ray started here with one CPU per trial; a ``host:port`` where no head
+listens is one error line within seconds, before the sweep folder is made, and so is a Ray without
+the cluster's authentication token), ``--max-concurrent`` (default:
 as many trials as there are CPUs) and ``--resume``.
 
 Each trial runs the training file itself, unchanged, in a subprocess with one torch thread:
@@ -42,6 +44,7 @@ import json
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -245,12 +248,46 @@ def progress() -> Any:
     return Progress()
 
 
+def check_head(address: str, timeout: float = 5.0) -> None:
+    """UsageError unless something listens at a ``host:port`` address: Ray itself would retry for minutes."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return  # "auto", "ray://...", or a form Ray checks itself
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as err:
+        reason = "timed out" if isinstance(err, TimeoutError) else err.strerror or type(err).__name__
+        raise UsageError(f"no Ray head answers at {address} ({reason}); start one there with `ray start --head "
+                         f"--port {port}`, or fix --address") from None
+
+
+def check_token() -> None:
+    """UsageError when this Ray joins clusters with token authentication (Ray 2.5x's default) but has no token:
+    ``ray.init`` would abort the process with a C++ stack trace instead."""
+    try:
+        from ray._raylet import AuthenticationMode, AuthenticationTokenLoader, get_authentication_mode
+        missing = get_authentication_mode() == AuthenticationMode.TOKEN and \
+            not AuthenticationTokenLoader.instance().has_token(ignore_auth_mode=True)
+    except Exception:  # an older Ray without token authentication, or one that moved these names
+        return
+    if missing:
+        raise UsageError("this Ray joins clusters with token authentication and has no token: copy the head's "
+                         "(`ray get-auth-token` there) to ~/.ray/auth_token or set RAY_AUTH_TOKEN; for a cluster "
+                         "started with RAY_AUTH_MODE=disabled, set RAY_AUTH_MODE=disabled here too")
+
+
 def start_ray(address: str | None) -> None:
     import ray
 
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
-        ray.init(address=address, log_to_driver=False)
+        check_head(address)
+        check_token()
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as err:  # e.g. "auto" with no cluster on this machine
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise UsageError(f"cannot join the Ray cluster at {address}: {first}") from None
     else:
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
 
@@ -328,9 +365,9 @@ def main(words: list[str]) -> int:
         print(f"resuming {len(spec['trials'])} trials of {sweep_dir}")
         return report(tuner.fit(), sweep_dir)
     path, sweep_dir, configs = plan(own, flags, script)
+    start_ray(own.get("--address", [None])[0])  # before the folder: a cluster that cannot be reached leaves nothing
     sweep_dir.mkdir(parents=True)
     (sweep_dir / "sweep.json").write_text(json.dumps({"command": words, "trials": configs}, indent=2) + "\n")
-    start_ray(own.get("--address", [None])[0])
     concurrent = int(own.get("--max-concurrent", [0])[0]) or None
     print(f"{len(configs)} trials of {path.name} into {sweep_dir}")
     tuner = tune.Tuner(

@@ -29,8 +29,11 @@ CRAFTER = ["dqn_crafter"]
 TINY = {**{algo: CLASSIC_TINY for algo in CLASSIC}, **{algo: ATARI_TINY for algo in ATARI + VIZDOOM + CRAFTER}}
 
 
-def run(script: str, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), DQN_PROGRESS_SECONDS="0.5")
+def run(script: str, *args: str, timeout: float = 240,
+        env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``python script args`` from the repository root; ``env`` adds to (or, with "", removes from) the environment."""
+    env = {k: v for k, v in {**os.environ, **(env or {}), "PYTHONPATH": str(ROOT), "DQN_PROGRESS_SECONDS": "0.5"}
+           .items() if v != ""}
     return subprocess.run([sys.executable, script, *args], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=timeout)
 

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
+import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -59,6 +63,60 @@ def test_a_bad_grid_is_one_line_before_any_trial(tmp_path, args, line):
     assert done.returncode == 2 and done.stderr.strip() == f"error: {done.stderr.strip()[7:]}"
     assert line in done.stderr and done.stderr.strip().count("\n") == 0
     assert not (tmp_path / "bad").exists()
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_an_address_where_no_head_listens_is_one_line_within_seconds(tmp_path):
+    address = f"127.0.0.1:{free_port()}"  # a typo in the port, as a user makes it
+    started = time.time()
+    done = sweep("algos/dqn_cartpole.py", *TINY, "--address", address, "--output-dir", str(tmp_path), "--name", "a",
+                 timeout=120)
+    assert done.returncode == 2 and done.stderr.strip().count("\n") == 0, done.stderr[-2000:]
+    assert done.stderr.startswith(f"error: no Ray head answers at {address} (Connection refused)")
+    assert time.time() - started < 30  # most of it is importing Ray; the probe itself takes milliseconds
+    assert not (tmp_path / "a").exists()
+
+
+@pytest.fixture
+def ray_head():
+    """A Ray head of our own, as a cluster user starts one (token authentication, this test's own token), on a free
+    port of this machine, stopped whatever the test does. Ray advertises the machine's address even when told
+    127.0.0.1, and its GCS listens on every interface; the sweep reaches it through 127.0.0.1."""
+    ray = str(Path(sys.executable).parent / "ray")
+    port = free_port()
+    env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(16))
+    temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths must stay under 108 bytes
+    started = subprocess.run([ray, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
+                              "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
+                              "--temp-dir", temp], capture_output=True, text=True, timeout=180,
+                             env=env)
+    try:
+        assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
+        yield f"127.0.0.1:{port}", env
+    finally:
+        subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_a_sweep_runs_on_a_cluster_head_given_by_address(tmp_path, ray_head):
+    address, env = ray_head
+    no_token = run("scripts/sweep.py", "algos/dqn_cartpole.py", *TINY, "--address", address, "--output-dir",
+                   str(tmp_path), "--name", "t", timeout=120, env={"RAY_AUTH_TOKEN": ""})
+    assert no_token.returncode == 2 and no_token.stderr.count("\n") == 1, no_token.stderr[-2000:]
+    assert "has no token" in no_token.stderr and not (tmp_path / "t").exists()
+    done = run("scripts/sweep.py", "algos/dqn_cartpole.py", "--seed", "1", "2", *TINY, "--address", address,
+               "--output-dir", str(tmp_path), "--name", "c", timeout=300, env=env)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    for seed in (1, 2):
+        assert f"| seed={seed} | done | 600 |" in done.stdout
+        run_dir = tmp_path / "c" / "runs" / f"seed={seed}"
+        assert [line.split(",")[0] for line in (run_dir / "eval.csv").read_text().splitlines()] == \
+            ["step", "300", "600"]
 
 
 def test_an_interrupted_sweep_resumes_each_trial_from_its_checkpoint(tmp_path):
