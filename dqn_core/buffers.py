@@ -42,13 +42,12 @@ that fits, instead of a run the OOM killer stops hours later, when the ring has 
 ``end_episode()`` marks the newest transition as cut off (truncated) if its episode was still
 going: a resumed run whose env could not be restored starts a new episode after it.
 
-Saving: ``state_dict()`` holds only numpy arrays and plain Python numbers (the random generator's
-state included). Before the ring has gone round once, it holds only the part written so far (a
-checkpoint at 200k steps of a 1M-transition Pong buffer is a fifth of the full size); the rest is
-zeros on load. ``dqn_core.checkpoint.save_checkpoint`` stores those arrays as tensors, so
-``dqn_core.checkpoint.load_checkpoint`` (``torch.load(weights_only=True)``) reads the file back, and
-``load_state_dict`` takes either the arrays or those tensors. A plain ``torch.save`` of the state
-dict would pickle numpy arrays, which ``weights_only=True`` refuses.
+Saving: ``state_dict()`` holds each array compressed (``dqn_core.checkpoint.pack``: chunks of uint8
+tensors) and plain Python numbers (the random generator's state included), so
+``dqn_core.checkpoint.load_checkpoint`` (``torch.load(weights_only=True)``) reads the file back.
+Before the ring has gone round once, it holds only the part written so far; the rest is zeros on
+load. ``load_state_dict`` decompresses each array straight into the live one, and also takes plain
+arrays or tensors (checkpoints written before compression).
 """
 
 from __future__ import annotations
@@ -61,6 +60,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from dqn_core.checkpoint import is_packed, pack, packed_shape, unpack_into
 from dqn_core.errors import UsageError
 
 RESERVED_BYTES = 512 * 2**20  # left for the networks, the envs and torch itself
@@ -262,18 +262,24 @@ class _Ring:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         load_ring_state(self, state)
-        self.high_water = len(state["actions"])
+        self.high_water = saved_rows(state["actions"])
         self.pending = self._count_pending()
 
 
 def ring_state(buffer: Any, used: Callable[[str], int]) -> dict[str, Any]:
     """A ring buffer's state: the first ``used(name)`` rows of each array in ``buffer._array_names`` (the part
-    written so far), its ``_scalar_names``, its capacity and its random generator's state."""
-    state: dict[str, Any] = {name: getattr(buffer, name)[: used(name)] for name in buffer._array_names}
+    written so far), compressed by ``dqn_core.checkpoint.pack``, its ``_scalar_names``, its capacity and its random
+    generator's state."""
+    state: dict[str, Any] = {name: pack(getattr(buffer, name)[: used(name)]) for name in buffer._array_names}
     state.update({name: int(getattr(buffer, name)) for name in buffer._scalar_names})
     state["capacity"] = buffer.capacity
     state["rng"] = buffer.rng.bit_generator.state
     return state
+
+
+def saved_rows(saved: Any) -> int:
+    """Rows of an array as ``ring_state`` saved it: packed, or plain (older checkpoints)."""
+    return packed_shape(saved)[1][0] if is_packed(saved) else len(saved)
 
 
 def load_ring_state(buffer: Any, state: dict[str, Any]) -> None:
@@ -286,13 +292,21 @@ def load_ring_state(buffer: Any, state: dict[str, Any]) -> None:
         raise ValueError(f"buffer state has capacity {state['capacity']}, this buffer has {buffer.capacity}")
     for name in buffer._array_names:
         theirs = state[name]
-        theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
+        if is_packed(theirs):
+            dtype, shape = packed_shape(theirs)
+        else:  # a plain array: a state_dict() of this buffer not compressed, or the tensors of older checkpoints
+            theirs = theirs.numpy() if isinstance(theirs, torch.Tensor) else np.asarray(theirs)
+            dtype, shape = theirs.dtype, theirs.shape
         mine = getattr(buffer, name)
-        if mine.shape[1:] != theirs.shape[1:] or len(theirs) > len(mine) or mine.dtype != theirs.dtype:
-            raise ValueError(f"buffer state array {name!r} is {theirs.dtype}{list(theirs.shape)}, "
+        if mine.shape[1:] != shape[1:] or shape[0] > len(mine) or mine.dtype != dtype:
+            raise ValueError(f"buffer state array {name!r} is {dtype}{list(shape)}, "
                              f"expected {mine.dtype}{list(mine.shape)} or its first rows")
-        mine[: len(theirs)] = theirs  # one copy, from the (memory-mapped) checkpoint into the live array
-        mine[len(theirs):] = 0  # never written before the checkpoint (saved as the written part only)
+        # one copy, from the (memory-mapped) checkpoint into the live array
+        if is_packed(theirs):
+            unpack_into(theirs, mine[: shape[0]])
+        else:
+            mine[: shape[0]] = theirs
+        mine[shape[0]:] = 0  # never written before the checkpoint (saved as the written part only)
     for name in buffer._scalar_names:
         setattr(buffer, name, int(state[name]))
     buffer.rng.bit_generator.state = state["rng"]

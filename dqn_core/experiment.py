@@ -66,7 +66,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.checkpoint import default_codec, load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state, state_fits
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
@@ -312,12 +312,14 @@ class Experiment:
                                           f"tensors, this run's has {groups} (an older dqn version?); resume it with "
                                           "the version that wrote it")
         self._check_run_folder(path, step)
-        self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
-
         for name, part in self.parts.items():
             if name == "env" and not self.env_restored or name == "buffer" and not self.buffer_restored:
                 continue
-            _restore(part, parts[name])
+            try:
+                _restore(part, parts[name])
+            except CheckpointError as err:  # a compressed buffer chunk that is corrupt or cut short
+                raise CheckpointError(f"checkpoint {path} is unreadable: its {name} part: {err}") from None
+        self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
         _set_global_rng(saved["rng"], self.device)
         run = saved["run"]
         self.episodes = int(run["episodes"])
@@ -434,6 +436,7 @@ class Experiment:
                 "env_id": self.args.env_id, "algo": self.algo, "step": step, "args": dataclasses.asdict(self.args)}
 
     def _checkpoint(self, step: int, nonfinite: bool = False) -> Path:
+        started = time.time()
         parts = {name: None if name == "buffer" and not self.args.save_buffer else _state_of(part)
                  for name, part in self.parts.items()}
         state = {
@@ -449,6 +452,11 @@ class Experiment:
         suffix = "_nonfinite" if nonfinite else ""
         path = self.run_dir / "checkpoints" / f"{self.algo}_{step}_steps{suffix}.pt"
         self._save_or_warn(path, state)
+        if self.args.save_buffer and path.is_file():  # the pause a buffer checkpoint costs the loop, for the log
+            codec = default_codec()
+            hint = "" if codec == "zstd" else ' (pip install -e ".[compress]" for zstd: faster, smaller)'
+            self.log.message(f"checkpoint {path.name} with the replay buffer: {path.stat().st_size / 2**20:,.1f} MiB, "
+                             f"{time.time() - started:.1f} s, {codec}{hint}")
         return path
 
     def _save_or_warn(self, path: Path, state: dict[str, Any]) -> None:

@@ -463,6 +463,31 @@ def test_resume_unreadable_file(main, shared: dict, tmp_path: Path, kind: str):
     assert shared["checkpoint"].read_bytes() == shared["checkpoint_bytes"]
 
 
+@pytest.mark.parametrize("damage", ["flipped bytes", "cut chunk"])
+def test_resume_with_a_corrupt_compressed_buffer(main, shared: dict, tmp_path: Path, damage: str):
+    """A checkpoint torch reads whole, but one of its compressed buffer chunks is damaged: one line, no run folder."""
+    from dqn_core.buffers import ReplayBuffer
+    from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+
+    saved = load_checkpoint(shared["checkpoint"])
+    buffer = ReplayBuffer(32, (4,), seed=0)  # the shared run's buffer: CartPole's 4 numbers, --buffer-size 32
+    for t in range(20):
+        buffer.add(torch.rand(4).numpy(), torch.rand(4).numpy(), t % 2, 1.0, False, False)
+    state = buffer.state_dict()
+    chunk = state["next_obs"]["chunks"][0]
+    if damage == "flipped bytes":
+        chunk[len(chunk) // 2:] ^= 0x5A
+    else:
+        state["next_obs"]["chunks"][0] = chunk[: len(chunk) // 2]
+    saved["parts"]["buffer"] = state
+    path = tmp_path / "damaged.pt"
+    save_checkpoint(path, saved)
+    line = refusal(main, "algos/dqn_cartpole.py", "--resume", str(path), "--output-dir", str(tmp_path / "out"))
+    assert_mentions(line, str(path), "unreadable", "buffer", "corrupt")
+    assert_empty_or_absent(tmp_path / "out")
+    assert_empty_or_absent(tmp_path / "cwd")
+
+
 def test_resume_model_file(main, shared: dict, tmp_path: Path):
     line = refusal(main, "algos/dqn_cartpole.py", "--resume", str(shared["model"]),
                    "--output-dir", str(tmp_path / "out"))

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dqn_core.buffers
-from dqn_core.buffers import RESERVED_BYTES, FrameReplayBuffer, ReplayBuffer
+from dqn_core.buffers import RESERVED_BYTES, FrameReplayBuffer, ReplayBuffer, saved_rows
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.errors import UsageError
 
@@ -167,7 +167,7 @@ def test_a_checkpoint_of_a_partly_filled_buffer_holds_only_the_written_part(tmp_
     for transition in transitions:
         buffer.add(*transition)
     state = buffer.state_dict()
-    assert len(state["actions"]) == 120 and all(len(state[n]) <= 200 for n in buffer._array_names)
+    assert saved_rows(state["actions"]) == 120 and all(saved_rows(state[n]) <= 200 for n in buffer._array_names)
     save_checkpoint(tmp_path / "buffer.pt", {"buffer": state})
     for transition in other:  # a used buffer: loading must also clear what it held beyond the saved part
         copy.add(*transition)

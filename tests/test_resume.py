@@ -21,7 +21,7 @@ import torch
 import tests.fake_envs  # noqa: F401  (registers DriftToy-v0)
 from dqn_core.atari import make_atari_env
 from dqn_core.buffers import ReplayBuffer
-from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.checkpoint import load_checkpoint, save_checkpoint, unpack
 from dqn_core.envs import episode_stats, make_classic_env
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
@@ -152,8 +152,11 @@ def test_an_env_that_cannot_be_restored_starts_a_new_episode_after_the_saved_buf
     run_in_process("algos/dqn_cartpole.py", "--resume", str(checkpoint), "--run-name", "b")
     assert "replay buffer restored (30 transitions); this env cannot be restored, a new episode starts" \
         in capsys.readouterr().out
-    uninterrupted = load_checkpoint(tmp_path / "a" / "checkpoints" / "dqn_cartpole_60_steps.pt")["parts"]["buffer"]
-    resumed = load_checkpoint(tmp_path / "b" / "checkpoints" / "dqn_cartpole_60_steps.pt")["parts"]["buffer"]
+    def saved_buffer(run: str) -> dict[str, np.ndarray]:
+        state = load_checkpoint(tmp_path / run / "checkpoints" / "dqn_cartpole_60_steps.pt")["parts"]["buffer"]
+        return {name: unpack(state[name]) for name in ("obs", "truncated", "terminated")}
+
+    uninterrupted, resumed = saved_buffer("a"), saved_buffer("b")
     # step 30 was 10 steps into an episode: the resumed buffer marks it cut off there, then a new episode starts
     assert not uninterrupted["truncated"][29] and resumed["truncated"][29] and not resumed["terminated"][29]
     assert resumed["obs"][30].tolist() == [0.0, 0.0] and uninterrupted["obs"][30][0] == 10.0
