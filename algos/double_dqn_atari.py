@@ -15,8 +15,8 @@ from typing import Literal
 import numpy as np
 import torch
 
-from dqn_core.atari import make_atari_env
 from dqn_core.buffers import FrameReplayBuffer
+from dqn_core.envs.atari import make_atari_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from dqn_core.buffers import FrameReplayBuffer
-from dqn_core.crafter import make_crafter_env, summarize, training_summary
+from dqn_core.envs.crafter import make_crafter_env, summarize, training_summary
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
@@ -45,7 +45,7 @@ class Args:
     run_name: str | None = None
     """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "dqn/Crafter-v0"
-    """the env: Crafter, registered by dqn_core.crafter (the only one this file plays)"""
+    """the env: Crafter, registered by dqn_core.envs.crafter (the only one this file plays)"""
     color: bool = False
     """keep the 64x64 frames in color (3 channels each) instead of grayscale"""
     episode_length: int = 10_000

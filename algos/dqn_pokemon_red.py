@@ -24,10 +24,10 @@ import numpy as np
 import torch
 
 from dqn_core.buffers import FrameReplayBuffer
+from dqn_core.envs.pokemon import SCREEN, env_settings, make_pokemon_env, write_exploration_map
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
-from dqn_core.pokemon import SCREEN, env_settings, make_pokemon_env, write_exploration_map
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target
@@ -50,7 +50,7 @@ class Args:
     run_name: str | None = "dqn_pokemon_red"
     """name of the run folder, no path separators (a second run needs another; None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "dqn/PokemonRed-v0"
-    """the env: Pokemon Red on PyBoy, registered by dqn_core.pokemon (the only one this file plays)"""
+    """the env: Pokemon Red on PyBoy, registered by dqn_core.envs.pokemon (the only one this file plays)"""
     rom: str | None = None
     """path to your own Pokemon Red ROM (.gb); required"""
     state: str | None = None

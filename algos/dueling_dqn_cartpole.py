@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from dqn_core.buffers import ReplayBuffer
-from dqn_core.envs import make_classic_env
+from dqn_core.envs.classic import make_classic_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork

@@ -6,7 +6,7 @@
 The table Q[state, action] is updated after every step with the TD target the DQN files use,
 ``Q[s, a] += alpha * (r + gamma * (1 - terminated) * max_a' Q[s', a'] - Q[s, a])``, while an
 epsilon-greedy policy explores. At the end the greedy path is compared with the exact optimal one
-from value iteration on the same map (``dqn_core.gridworld.value_iteration``); the run prints both
+from value iteration on the same map (``dqn_core.envs.gridworld.value_iteration``); the run prints both
 lengths and exits with code 1 if they differ. Then try ``python algos/dqn_cartpole.py --env-id
 dqn/GridWorld-v0``: the same map, the table replaced by an MLP on one-hot states.
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dqn_core.envs.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
 from dqn_core.errors import UsageError
-from dqn_core.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
 from dqn_core.run import parse_args
 from dqn_core.schedules import linear_schedule
 
@@ -28,7 +28,7 @@ from dqn_core.schedules import linear_schedule
 @dataclass
 class Args:
     map_file: str | None = None
-    """text file with the map (# wall, S start, G goal, T trap, . floor); default: dqn_core.gridworld's map"""
+    """text file with the map (# wall, S start, G goal, T trap, . floor); default: dqn_core.envs.gridworld's map"""
     seed: int = 1
     """seed of the exploration, in [0, 4294967295]"""
     total_timesteps: int = 20_000

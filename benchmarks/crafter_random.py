@@ -6,7 +6,7 @@ The paper's random row (Hafner 2021) is a Crafter score of 1.6 %, over the episo
 steps. This plays ``--steps`` steps of ``dqn/Crafter-v0`` (the env ``algos/dqn_crafter.py`` trains
 on, without frame stacking) with uniformly random actions, counts every episode that ends within
 them, and reports each achievement's success rate (the share of those episodes that unlocked it) and
-the score by ``dqn_core.crafter.crafter_score``. It checks the adapter and the score formula against
+the score by ``dqn_core.envs.crafter.crafter_score``. It checks the adapter and the score formula against
 the published number, and it gives the random row of the per-achievement table in the README
 ("Can DQN beat Minecraft?"). Writes ``benchmarks/results/<--name>.json``.
 """
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402
 
-from dqn_core.crafter import crafter_score, make_crafter_env, success_rates  # noqa: E402
+from dqn_core.envs.crafter import crafter_score, make_crafter_env, success_rates  # noqa: E402
 
 
 @dataclass

@@ -5,7 +5,7 @@
 
 Agent steps per second (each is 4 emulator frames), single process, one core:
 
-- ours: ``dqn_core.atari.make_atari_env`` (noop reset, max-and-skip 4, episodic life, fire reset,
+- ours: ``dqn_core.envs.atari.make_atari_env`` (noop reset, max-and-skip 4, episodic life, fire reset,
   84x84 grayscale, clip, frame stack 4), on ``<Game>NoFrameskip-v4``;
 - sb3: ``stable_baselines3.common.env_util.make_atari_env`` (``AtariWrapper``) + ``VecFrameStack(4)``;
 - gymnasium: ``AtariPreprocessing(frame_skip=4, noop_max=30, terminal_on_life_loss=True)``
@@ -36,7 +36,7 @@ import gymnasium as gym
 import numpy as np
 import tyro
 
-from dqn_core.atari import make_atari_env
+from dqn_core.envs.atari import make_atari_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402

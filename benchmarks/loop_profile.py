@@ -42,8 +42,8 @@ from classic_control import machine  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import dqn_core.atari  # noqa: E402
-import dqn_core.envs  # noqa: E402
+import dqn_core.envs.atari  # noqa: E402
+import dqn_core.envs.classic  # noqa: E402
 import dqn_core.evaluation  # noqa: E402
 import dqn_core.run  # noqa: E402
 import dqn_core.td  # noqa: E402
@@ -129,8 +129,8 @@ def instrument(timers: Timers, envs: list, buffers: list, optimizers: list, netw
             envs.append(env)
             return env
         return make_env
-    dqn_core.atari.make_atari_env = timed_env(dqn_core.atari.make_atari_env)
-    dqn_core.envs.make_classic_env = timed_env(dqn_core.envs.make_classic_env)
+    dqn_core.envs.atari.make_atari_env = timed_env(dqn_core.envs.atari.make_atari_env)
+    dqn_core.envs.classic.make_classic_env = timed_env(dqn_core.envs.classic.make_classic_env)
 
     dqn_core.evaluation.greedy_action = timers.wrap("greedy_action (rest)", dqn_core.evaluation.greedy_action)
     dqn_core.td.td_target = timers.wrap("td_target", dqn_core.td.td_target)

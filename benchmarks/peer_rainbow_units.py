@@ -11,7 +11,7 @@ snapshot in a scratch folder, never from this repository; it saves its online ne
 head of noisy layers with 512 hidden units per stream, 51 atoms), so its parameters are renamed into a
 ``NatureCNN(n_actions, dueling=True, atoms=51, noisy=True)`` and read noise-free (eval mode), the noise
 buffers left out. Every network sees the same observations, those dead_units.py plays: ``--steps`` random
-steps of ``--env-id`` through our wrappers (``dqn_core.atari``), every ``--every``-th kept. Kaixhin's env
+steps of ``--env-id`` through our wrappers (``dqn_core.envs.atari``), every ``--every``-th kept. Kaixhin's env
 max-pools its two last frames after resizing them rather than before; the observations here are ours.
 
 Prints one table, a row per network and a column per ReLU, and writes ``benchmarks/results/<name>.json``.
@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402
 from dead_units import observations, relu_report  # noqa: E402
 
-from dqn_core.atari import make_atari_env  # noqa: E402
+from dqn_core.envs.atari import make_atari_env  # noqa: E402
 from dqn_core.errors import UsageError  # noqa: E402
 from dqn_core.experiment import load_model  # noqa: E402
 from dqn_core.networks import NatureCNN  # noqa: E402

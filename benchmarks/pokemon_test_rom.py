@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from classic_control import machine  # noqa: E402
 
-from dqn_core.pokemon import make_pokemon_env  # noqa: E402
+from dqn_core.envs.pokemon import make_pokemon_env  # noqa: E402
 from tests.gameboy_rom import write_test_game  # noqa: E402
 
 

@@ -21,7 +21,7 @@ import tyro
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402
 
-from dqn_core.vizdoom import make_vizdoom_env  # noqa: E402
+from dqn_core.envs.vizdoom import make_vizdoom_env  # noqa: E402
 
 
 @dataclass

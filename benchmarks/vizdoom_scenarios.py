@@ -28,10 +28,10 @@ from classic_control import machine, pyplot  # noqa: E402
 from vizdoom_basic import read_ours  # noqa: E402
 from vizdoom_random import random_returns  # noqa: E402
 
-from dqn_core.envs import wrapper_chain  # noqa: E402
+from dqn_core.envs.common import wrapper_chain  # noqa: E402
+from dqn_core.envs.vizdoom import ButtonActions  # noqa: E402
 from dqn_core.evaluation import evaluate  # noqa: E402
 from dqn_core.experiment import env_for_model, load_model  # noqa: E402
-from dqn_core.vizdoom import ButtonActions  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -1,20 +1,28 @@
 """dqn_core: the small, readable parts a DQN training file is made of.
 
-One idea per module:
+The algorithm's pieces:
 
-- ``networks``   -- Q-networks: an MLP, the Nature CNN, and a dueling head option.
-- ``buffers``    -- replay buffers: ``ReplayBuffer`` for vectors, ``FrameReplayBuffer`` for
-  Atari frames (each frame stored once, stacks rebuilt at sample time).
-- ``atari``      -- hand-written Atari wrappers and ``make_atari_env``.
-- ``envs``       -- ``make_classic_env`` and the checks that an env suits DQN.
-- ``td``         -- TD targets (DQN and Double DQN) and the loss.
-- ``schedules``  -- the linear epsilon schedule.
-- ``evaluation`` -- greedy evaluation over full games.
-- ``experiment`` -- periodic evaluation, checkpoints, best model and exact resume around the loop.
-- ``checkpoint`` -- atomic, pickle-free checkpoint files.
-- ``env_state``  -- snapshot and restore of an env's exact state (ALE included).
-- ``run``        -- argument parsing and checks, device, seeding, run folder, logging.
-- ``errors``     -- the errors that print one line instead of a traceback.
+- ``networks``    -- Q-networks: the MLP, the Nature CNN, dueling, C51 and noisy options, the DRQN LSTM.
+- ``td``          -- TD targets (DQN, Double DQN, C51's projection) and the losses.
+- ``schedules``   -- the linear epsilon schedule.
+
+The replay buffers:
+
+- ``buffers``     -- ``ReplayBuffer`` for vectors, ``FrameReplayBuffer`` (each frame once), n-step windows.
+- ``prioritized`` -- proportional prioritized replay on either buffer.
+- ``sum_tree``    -- the sum tree prioritized replay samples from.
+- ``sequences``   -- ``SequenceReplayBuffer``: windows of consecutive steps for recurrent networks.
+
+The env families, one module each, behind one registry: ``envs`` (its docstring lists them).
+
+The harness:
+
+- ``experiment``  -- periodic evaluation, checkpoints, best model and exact resume around the loop.
+- ``evaluation``  -- greedy evaluation over full games.
+- ``checkpoint``  -- atomic, pickle-free checkpoint files, compressed arrays.
+- ``env_state``   -- snapshot and restore of an env's exact state, for resume.
+- ``run``         -- argument parsing and checks, device, seeding, run folder, logging.
+- ``errors``      -- the errors that print one line instead of a traceback.
 """
 
 __version__ = "0.1.0"

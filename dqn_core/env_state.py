@@ -6,10 +6,10 @@ state)`` puts them back into an env built the same way. Captured:
 - every wrapper's plain attributes (numbers, bools, strings, None, numpy arrays): the frame stack,
   life counter, episode return, time-limit step count, ... of this project's and gymnasium's wrappers;
 - the base env's random generator (``np_random``: no-op counts, CartPole's reset noise);
-- for Atari, the emulator itself via ``ale.cloneState(include_rng=True)``; for an env with a layer
-  whose class has ``capture_state()`` / ``restore_state(state)`` methods (any family can add them:
-  Pokemon Red's PyBoy env, MiniGrid's view wrapper), what the innermost such layer returns; for
-  other envs, the base env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
+- for an env with a layer whose class has ``capture_state()`` / ``restore_state(state)`` methods
+  (each family adds them where it can: Atari's ``MaxAndSkipEnv`` snapshots the emulator, Pokemon
+  Red's PyBoy env and MiniGrid's view wrapper their games), what the innermost such layer returns;
+  for other envs, the base env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
 
 ``state_fits(env, state)`` is False for a state saved from a differently wrapped env (an older
 version of the wrappers, say): ``restore_env_state`` raises ``ValueError`` for it.
@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dqn_core.envs import wrapper_chain
+from dqn_core.envs.common import wrapper_chain
 
 _PLAIN = (bool, int, float, str, type(None))
 _SKIPPED = {"_cached_spec"}  # gymnasium's cache of env.spec: None until someone reads the spec
@@ -62,10 +62,9 @@ def _capturer(env: gym.Env) -> Any:
 
 
 def restorable(env: gym.Env) -> bool:
-    """True for Atari, gymnasium's classic-control envs and envs with a layer that captures the episode."""
+    """True for envs with a layer that captures the episode, and gymnasium's classic-control envs."""
     base = env.unwrapped
-    return (hasattr(base, "ale") or _capturer(env) is not None
-            or type(base).__module__.startswith("gymnasium.envs.classic_control"))
+    return _capturer(env) is not None or type(base).__module__.startswith("gymnasium.envs.classic_control")
 
 
 def state_fits(env: gym.Env, state: dict[str, Any]) -> bool:
@@ -80,10 +79,7 @@ def env_state(env: gym.Env) -> dict[str, Any]:
         "wrappers": [_plain_attributes(w) for w in wrappers],
         "np_random": base.np_random.bit_generator.state,
     }
-    if hasattr(base, "ale"):
-        emulator = base.ale.cloneState(include_rng=True).serialize()
-        state["ale"] = np.frombuffer(emulator, dtype=np.uint8).copy()
-    elif (capturer := _capturer(env)) is not None:
+    if (capturer := _capturer(env)) is not None:
         state["captured"] = capturer.capture_state()
     else:
         state["base"] = _plain_attributes(base)
@@ -97,11 +93,9 @@ def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
     for wrapper, attributes in zip(wrappers, state["wrappers"], strict=True):
         _set_attributes(wrapper, attributes)
     base.np_random.bit_generator.state = state["np_random"]
-    if "ale" in state:
-        import ale_py
-
-        base.ale.restoreState(ale_py.ALEState(np.asarray(state["ale"], dtype=np.uint8).tobytes()))
-    elif "captured" in state:
+    if "ale" in state:  # checkpoints written before the Atari family captured its emulator itself
+        state = {**state, "captured": {"ale": state["ale"]}}
+    if "captured" in state:
         _capturer(env).restore_state(state["captured"])
     else:
         _set_attributes(base, state["base"])

@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dqn_core.envs import episode_stats, start_new_game
+from dqn_core.envs.common import episode_stats, start_new_game
 
 
 class EvalResult(NamedTuple):

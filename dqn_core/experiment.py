@@ -117,35 +117,19 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[to
     return q_network.eval(), saved
 
 
-# env-id prefix -> the module of an env family with its own builder: its ``model_env(env_id, trained, network,
-# seed, render_mode)`` builds the env a model plays from the args it was trained with. Other pixel models play
-# Atari, other vector models gymnasium's tasks (make_classic_env).
-FAMILIES = {"Vizdoom": "dqn_core.vizdoom", "dqn/Crafter": "dqn_core.crafter", "dqn/PokemonRed": "dqn_core.pokemon",
-            "MiniGrid-": "dqn_core.minigrid"}
-
-
 def env_for_model(path: str | Path, saved: dict[str, Any], env_id: str | None = None, seed: int | None = None,
                   render_mode: str | None = None) -> gym.Env:
-    """The env a model file plays: its own env id (or ``env_id``), built the way its network expects."""
-    import importlib
+    """The env a model file plays: its own env id (or ``env_id``), built by the family that owns it (or, for an id
+    no family owns, the one that plays pixel or vector models: ``dqn_core.envs.family_for``)."""
+    from dqn_core.envs import family_for
 
     network = saved["network"]
     env_id = env_id or saved["env_id"]
     pixels = network["kind"] == "nature_cnn" or network.get("encoder") == "nature_cnn"
     trained = dict(saved.get("args", {}))  # the settings the model was trained with (older model files have none)
     trained.setdefault("frame_stack", network.get("in_channels"))
-    family = next((module for prefix, module in FAMILIES.items() if env_id.startswith(prefix)), None)
     try:
-        if family:
-            env = importlib.import_module(family).model_env(env_id, trained, network, seed, render_mode)
-        elif pixels:
-            from dqn_core.atari import make_atari_env  # only pixel models load the emulator
-
-            env = make_atari_env(env_id, seed=seed, frame_stack=trained["frame_stack"], render_mode=render_mode)
-        else:
-            from dqn_core.envs import make_classic_env
-
-            env = make_classic_env(env_id, seed=seed, render_mode=render_mode)
+        env = family_for(env_id, pixels).model_env(env_id, trained, network, seed, render_mode)
     except UsageError as err:
         raise UsageError(f"{path} holds {describe(network)} and cannot play {env_id}: {err}") from None
     n_actions, obs_shape = int(env.action_space.n), tuple(env.observation_space.shape)

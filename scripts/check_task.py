@@ -29,7 +29,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dqn_core.envs import gym_make
+from dqn_core.envs import Family, families, family_for
+from dqn_core.envs.common import gym_make
 from dqn_core.run import parse_args
 
 
@@ -43,16 +44,15 @@ class Args:
     """seed of the env and the random actions, in [0, 4294967295]"""
 
 
-def is_atari(env_id: str) -> bool:
-    return env_id.startswith("ALE/") or env_id.endswith("NoFrameskip-v4")
+def owner(env_id: str) -> Family | None:
+    """The env family that owns this id (Atari's for ALE ids), if one does."""
+    return next((family for family in families() if family.owns(env_id)), None)
 
 
 def make(env_id: str) -> gym.Env:
-    if is_atari(env_id):
-        import ale_py  # registers the ALE ids; only Atari probes load the emulator
-
-        ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)
-        gym.register_envs(ale_py)
+    family = owner(env_id) or family_for(env_id, pixels=False)
+    if family.register is not None:
+        family.register()  # its ids into gymnasium's registry
     return gym_make(env_id)
 
 
@@ -148,12 +148,10 @@ def advice(env_id: str, env: gym.Env, results: list[tuple[str, str, str]]) -> st
     if results[0][1] == "no":
         return "not a DQN task as it stands: its actions are not discrete"
     kind = observation_kind(env.observation_space)
-    if is_atari(env_id):
-        start = f"python algos/dqn_atari.py --env-id {env_id}"
-    elif kind in ("vector", "discrete"):
-        start = f"python algos/dqn_cartpole.py --env-id {env_id}"
-    else:
-        return "image observations outside Atari: the Nature CNN needs a frame pipeline for this env first"
+    family = owner(env_id) or (family_for(env_id, pixels=False) if kind in ("vector", "discrete") else None)
+    if family is None or not family.training_file:
+        return "image observations outside the env families: the Nature CNN needs a frame pipeline for this env first"
+    start = f"python {family.training_file} --env-id {env_id}"
     hard = [name for name, verdict, _ in results[2:] if verdict != "ok"]
     if hard:
         start += (f"\n              not ok: {', '.join(hard)}. For a sparse or rare signal try longer exploration "
@@ -167,7 +165,8 @@ if __name__ == "__main__":
     env = make(args.env_id)
     stats = play(env, args.steps, args.seed)
     lengths = stats["lengths"]
-    unit = " (raw emulator frames: an agent step of algos/dqn_atari.py is 4 of them)" if is_atari(args.env_id) else ""
+    family = owner(args.env_id)
+    unit = f" ({family.raw_steps})" if family is not None and family.raw_steps else ""
     print(f"# {args.env_id}: {args.steps} random steps{unit}")
     print(f"actions       {env.action_space}")
     print(f"observations  {env.observation_space} ({observation_kind(env.observation_space)})")

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dqn_core.checkpoint import load_checkpoint
-from dqn_core.crafter import achievements, crafter_score, success_rates
+from dqn_core.envs.crafter import achievements, crafter_score, success_rates
 from dqn_core.errors import UsageError
 from dqn_core.run import parse_args
 

@@ -11,7 +11,7 @@ from typing import Literal
 
 import tyro
 
-from dqn_core.atari import list_atari_env_ids
+from dqn_core.envs.atari import list_atari_env_ids
 
 
 @dataclass

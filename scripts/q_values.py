@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dqn_core.envs import wrapper_chain
+from dqn_core.envs.common import wrapper_chain
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model

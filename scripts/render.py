@@ -20,7 +20,7 @@ import gymnasium as gym
 import imageio.v2 as imageio
 import numpy as np
 
-from dqn_core.envs import episode_stats
+from dqn_core.envs.common import episode_stats
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model

@@ -41,6 +41,7 @@ import ctypes
 import importlib.util
 import itertools
 import json
+import logging
 import os
 import shlex
 import signal
@@ -55,7 +56,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from dqn_core.envs import did_you_mean, unknown_env_id  # noqa: E402
+from dqn_core.envs.common import did_you_mean, unknown_env_id  # noqa: E402
 from dqn_core.errors import UsageError  # noqa: E402
 from dqn_core.run import install_one_line_errors  # noqa: E402
 
@@ -124,20 +125,9 @@ def check_flags(script: Path, flags: dict[str, list[str]]) -> None:
 def check_env_id(env_id: str) -> None:
     import gymnasium as gym
 
-    import dqn_core.crafter  # noqa: F401  (registers dqn/Crafter-v0; dqn_core.envs registers the GridWorld ids)
+    from dqn_core.envs import register_all
 
-    if env_id.startswith("ALE/") or env_id.endswith("NoFrameskip-v4"):
-        import ale_py
-
-        gym.register_envs(ale_py)
-    if env_id.startswith("Vizdoom"):
-        from dqn_core.vizdoom import list_vizdoom_env_ids
-
-        list_vizdoom_env_ids()
-    if env_id.startswith("MiniGrid-"):
-        from dqn_core.minigrid import _register
-
-        _register()
+    register_all()  # every family's ids whose engine is installed
     if env_id not in gym.registry and ":" not in env_id:  # "module:Id" registers itself when gym.make imports it
         raise unknown_env_id(env_id)
 
@@ -284,7 +274,7 @@ def start_ray(address: str | None) -> None:
         check_head(address)
         check_token()
         try:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
         except (ConnectionError, RuntimeError, ValueError) as err:  # e.g. "auto" with no cluster on this machine
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise UsageError(f"cannot join the Ray cluster at {address}: {first}") from None

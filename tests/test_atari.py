@@ -1,4 +1,4 @@
-"""Tests for dqn_core.atari, run against the real Arcade Learning Environment."""
+"""Tests for dqn_core.envs.atari, run against the real Arcade Learning Environment."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import dqn_core.atari
-from dqn_core.atari import (
+import dqn_core.envs.atari
+from dqn_core.envs.atari import (
     ClipRewardEnv,
     EpisodicLifeEnv,
     FireResetEnv,
@@ -22,7 +22,7 @@ from dqn_core.atari import (
     list_atari_env_ids,
     make_atari_env,
 )
-from dqn_core.envs import EpisodeStats
+from dqn_core.envs.common import EpisodeStats
 
 gym.register_envs(ale_py)
 
@@ -240,7 +240,7 @@ def test_max_and_skip_public_step_equals_the_direct_one(frame_limit, monkeypatch
         return MaxAndSkipEnv(gym.make("BreakoutNoFrameskip-v4", max_num_frames_per_episode=frame_limit), skip=4)
 
     direct = make()
-    monkeypatch.setattr(dqn_core.atari, "_emulator", lambda env: None)
+    monkeypatch.setattr(dqn_core.envs.atari, "_emulator", lambda env: None)
     public = make()
     assert direct.direct and not public.direct
     seen = lockstep(public, direct, 700, seed=frame_limit)

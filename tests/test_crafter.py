@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.crafter import (
+from dqn_core.envs.crafter import (
     CrafterEnv,
     achievements,
     crafter_score,

@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from dqn_core.atari import make_atari_env
-from dqn_core.crafter import make_crafter_env
-from dqn_core.envs import EpisodeStats, did_you_mean, gym_make, make_classic_env, start_new_game, wrapper_chain
+from dqn_core.envs import families, family_for
+from dqn_core.envs.atari import make_atari_env
+from dqn_core.envs.classic import make_classic_env
+from dqn_core.envs.common import EpisodeStats, did_you_mean, gym_make, start_new_game, wrapper_chain
+from dqn_core.envs.crafter import make_crafter_env
+from dqn_core.envs.vizdoom import make_vizdoom_env
 from dqn_core.errors import UsageError
-from dqn_core.vizdoom import make_vizdoom_env
 from tests.helpers import ROOT
 
 BUILDERS = {  # every env the library builds
@@ -74,8 +76,8 @@ def test_spec_rebuilds_the_same_chain_and_vector_envs(name):
 
 
 @pytest.mark.parametrize(("script", "foreign"), [
-    ("algos/dqn_cartpole.py", ("ale_py", "cv2", "dqn_core.atari", "vizdoom", "dqn_core.vizdoom")),
-    ("algos/dqn_vizdoom.py", ("ale_py", "dqn_core.atari")),
+    ("algos/dqn_cartpole.py", ("ale_py", "cv2", "dqn_core.envs.atari", "vizdoom", "dqn_core.envs.vizdoom")),
+    ("algos/dqn_vizdoom.py", ("ale_py", "dqn_core.envs.atari")),
 ])
 def test_a_family_never_loads_another_familys_stack(script, foreign):
     code = ("import importlib.util, sys; sys.path.insert(0, 'algos');"
@@ -86,6 +88,38 @@ def test_a_family_never_loads_another_familys_stack(script, foreign):
             "print(bad); sys.exit(bool(bad))")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+FAMILY_MODULES = ("dqn_core.envs.atari", "dqn_core.envs.classic", "dqn_core.envs.crafter", "dqn_core.envs.minigrid",
+                  "dqn_core.envs.pokemon", "dqn_core.envs.vizdoom", "dqn_core.envs.gridworld")
+
+
+def test_the_harness_and_the_scripts_import_no_env_family():
+    """They reach the families only through the registry, when they need one (``family_for``)."""
+    code = ("import importlib.util, sys; sys.path.insert(0, 'scripts');"
+            "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.env_state, dqn_core.run;"
+            "[importlib.import_module(m) for m in ('render', 'q_values', 'check_task', 'sweep')];"
+            f"bad = [m for m in {FAMILY_MODULES!r} if m in sys.modules];"
+            "print(bad); sys.exit(bool(bad))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+@pytest.mark.parametrize(("env_id", "pixels", "family"), [
+    ("PongNoFrameskip-v4", True, "atari"), ("ALE/Breakout-v5", True, "atari"),
+    ("dqn/GridWorldImage-v0", True, "atari"),  # no family owns it: the one that plays pixel models
+    ("CartPole-v1", False, "classic"), ("dqn/GridWorld-v0", False, "classic"), ("LunarLander-v3", False, "classic"),
+    ("VizdoomBasic-v1", True, "vizdoom"), ("VizdoomBasic-v1", False, "vizdoom"),  # DRQN's network has no CNN kind
+    ("MiniGrid-MemoryS7-v0", False, "minigrid"), ("dqn/Crafter-v0", True, "crafter"),
+    ("dqn/PokemonRed-v0", True, "pokemon"),
+])
+def test_each_env_id_goes_to_the_family_that_owns_it(env_id, pixels, family):
+    assert family_for(env_id, pixels).name == family
+
+
+def test_every_family_module_declares_its_family():
+    assert sorted(f.name for f in families()) == ["atari", "classic", "crafter", "minigrid", "pokemon", "vizdoom"]
+    assert len({f.plays for f in families() if f.plays}) == 2  # one family for each kind of unowned model
 
 
 def test_start_new_game_goes_through_the_life_loss_wrapper():

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dqn_core.envs import OneHot, make_classic_env
-from dqn_core.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
+from dqn_core.envs.classic import OneHot, make_classic_env
+from dqn_core.envs.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
 from tests.helpers import run_in_process
 
 SMALL = "S.#\n..G"

@@ -12,9 +12,9 @@ import torch
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state
+from dqn_core.envs.minigrid import make_minigrid_env
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy, evaluate
-from dqn_core.minigrid import make_minigrid_env
 from dqn_core.networks import RecurrentQNetwork
 from tests.helpers import run_in_process
 

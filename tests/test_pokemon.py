@@ -15,8 +15,8 @@ import pytest
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state
+from dqn_core.envs.pokemon import BUTTONS, RED_SHA1, check_rom, exploration_map, make_pokemon_env
 from dqn_core.errors import UsageError
-from dqn_core.pokemon import BUTTONS, RED_SHA1, check_rom, exploration_map, make_pokemon_env
 from tests.gameboy_rom import START_X, START_Y, WIDTH, build_test_rom, rom_with, write_test_game
 from tests.helpers import run, run_in_process
 

@@ -19,10 +19,11 @@ import pytest
 import torch
 
 import tests.fake_envs  # noqa: F401  (registers DriftToy-v0)
-from dqn_core.atari import make_atari_env
 from dqn_core.buffers import ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint, unpack
-from dqn_core.envs import episode_stats, make_classic_env
+from dqn_core.envs.atari import make_atari_env
+from dqn_core.envs.classic import make_classic_env
+from dqn_core.envs.common import episode_stats
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
 from dqn_core.experiment import Experiment
@@ -120,7 +121,7 @@ def test_atari_resume_without_a_saved_buffer_starts_a_new_game(tmp_path):
     assert whole.returncode == 0, whole.stderr[-2000:]
     half = tmp_path / "a" / "checkpoints" / "dqn_atari_200_steps.pt"
     saved = load_checkpoint(half)
-    assert saved["parts"]["buffer"] is None and saved["parts"]["env"]["ale"].dtype == torch.uint8
+    assert saved["parts"]["buffer"] is None and saved["parts"]["env"]["captured"]["ale"].dtype == torch.uint8
     rest = run("algos/dqn_atari.py", "--resume", str(half), "--run-name", "b")
     assert rest.returncode == 0, rest.stderr[-2000:]
     assert "holds no replay buffer" in rest.stdout and "a new episode starts" in rest.stdout

@@ -59,7 +59,7 @@ def test_atari_logs_full_game_returns(tmp_path):
     # the env was made belongs to a logged game or to the game still going. Logging single lives would count
     # frames several times over.
     ale = ale_py.ALEState(load_checkpoint(tmp_path / "b" / "checkpoints" / "dqn_atari_480_steps.pt")
-                          ["parts"]["env"]["ale"].numpy().tobytes())
+                          ["parts"]["env"]["captured"]["ale"].numpy().tobytes())
     assert sum(lengths) + ale.getEpisodeFrameNumber() == ale.getFrameNumber()
     assert all(r >= 0 and r == int(r) for r in returns)  # raw Breakout scores: whole bricks, never clipped to -1
 

@@ -106,7 +106,8 @@ def ray_head():
 def test_a_sweep_runs_on_a_cluster_head_given_by_address(tmp_path, ray_head):
     address, env = ray_head
     no_token = run("scripts/sweep.py", "algos/dqn_cartpole.py", *TINY, "--address", address, "--output-dir",
-                   str(tmp_path), "--name", "t", timeout=120, env={"RAY_AUTH_TOKEN": ""})
+                   str(tmp_path), "--name", "t", timeout=120,
+                   env={"RAY_AUTH_TOKEN": "", "HOME": str(tmp_path)})  # no token anywhere, ~/.ray's included
     assert no_token.returncode == 2 and no_token.stderr.count("\n") == 1, no_token.stderr[-2000:]
     assert "has no token" in no_token.stderr and not (tmp_path / "t").exists()
     done = run("scripts/sweep.py", "algos/dqn_cartpole.py", "--seed", "1", "2", *TINY, "--address", address,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from dqn_core.checkpoint import load_checkpoint
-from dqn_core.envs import wrapper_chain
+from dqn_core.envs.common import wrapper_chain
+from dqn_core.envs.vizdoom import ButtonActions, DoomScreen, list_vizdoom_env_ids, make_vizdoom_env
 from dqn_core.errors import UsageError
-from dqn_core.vizdoom import ButtonActions, DoomScreen, list_vizdoom_env_ids, make_vizdoom_env
 from tests.helpers import ATARI_TINY, run, run_in_process
 
 

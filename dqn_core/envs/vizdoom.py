@@ -46,7 +46,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import EpisodeStats, FrameStack, Step, did_you_mean, seed_spaces
+from dqn_core.envs import Family
+from dqn_core.envs.common import EpisodeStats, FrameStack, Step, did_you_mean, seed_spaces
 from dqn_core.errors import UsageError
 
 MISSING = 'ViZDoom is not installed; install it with: pip install -e ".[vizdoom]"'
@@ -172,3 +173,6 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
     return make_vizdoom_env(env_id, seed=seed, frame_stack=1 if recurrent else trained["frame_stack"],
                             frame_skip=trained.get("frame_skip", 4), screen_size=size,
                             actions=trained.get("actions"), render_mode=render_mode)
+
+
+FAMILY = Family("vizdoom", model_env, ids=r"^Vizdoom", register=_register, training_file="algos/dqn_vizdoom.py")

@@ -43,7 +43,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import EpisodeStats, FrameStack, Info, seed_spaces
+from dqn_core.envs import Family
+from dqn_core.envs.common import EpisodeStats, FrameStack, Info, seed_spaces
 from dqn_core.errors import UsageError
 
 MISSING = 'Crafter is not installed; install it with: pip install -e ".[crafter]"'
@@ -140,7 +141,7 @@ class CrafterFrame(gym.ObservationWrapper, RecordConstructorArgs):
 
 
 ENV_ID = "dqn/Crafter-v0"
-gym.register(ENV_ID, entry_point="dqn_core.crafter:CrafterEnv")
+gym.register(ENV_ID, entry_point="dqn_core.envs.crafter:CrafterEnv")
 
 
 def make_crafter_env(seed: int | None = None, *, env_id: str = ENV_ID, frame_stack: int = 4, color: bool = False,
@@ -189,3 +190,6 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
     """The env a model plays, from the args it was trained with (``dqn_core.experiment.env_for_model``)."""
     return make_crafter_env(seed, env_id=env_id, frame_stack=trained["frame_stack"], color=trained.get("color", False),
                             length=trained.get("episode_length", 10_000), render_mode=render_mode)
+
+
+FAMILY = Family("crafter", model_env, ids=r"^dqn/Crafter", training_file="algos/dqn_crafter.py")  # on import

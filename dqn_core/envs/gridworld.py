@@ -177,7 +177,7 @@ def greedy_path(grid: str, policy: np.ndarray, limit: int = 10_000) -> list[tupl
 
 
 def register() -> None:
-    entry = "dqn_core.gridworld:GridWorld"
+    entry = "dqn_core.envs.gridworld:GridWorld"
     for env_id, obs in (("dqn/GridWorld-v0", "index"), ("dqn/GridWorldCoords-v0", "coords"),
                         ("dqn/GridWorldImage-v0", "image")):
         if env_id not in gym.registry:

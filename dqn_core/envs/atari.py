@@ -22,6 +22,8 @@ What each wrapper guarantees:
   run it on the installed one). When they are missing, or a layer between it and the ALE env
   steps (it would be bypassed), it falls back to the env's public ``step``, frame by frame:
   slower, the same result (a test checks both paths agree). ``direct`` says which path runs.
+  ``capture_state()`` / ``restore_state()`` snapshot the emulator (``ale.cloneState(include_rng=True)``)
+  for exact resume.
 - ``EpisodeStats`` (from ``dqn_core.envs``): ``info["episode"]`` with the raw return of the
   whole game (all lives, the reset's no-ops included) and its number of emulator frames. It
   sits under the life-loss and clipping wrappers, so they never touch these numbers.
@@ -74,7 +76,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import (  # FrameStack lives in envs: every pixel family stacks with it
+from dqn_core.envs import Family
+from dqn_core.envs.common import (  # FrameStack lives in envs: every pixel family stacks with it
     EpisodeStats,
     FrameStack,
     Info,
@@ -163,6 +166,13 @@ class MaxAndSkipEnv(gym.Wrapper, RecordConstructorArgs):
         self.skip = skip
         self._frames = np.zeros((2, *space.shape), dtype=np.uint8)
         self._emulator = _emulator(env)
+
+    def capture_state(self) -> dict[str, np.ndarray]:
+        """The emulator's whole state, its random generator included (``dqn_core.env_state``, exact resume)."""
+        return {"ale": np.frombuffer(self.unwrapped.ale.cloneState(include_rng=True).serialize(), np.uint8).copy()}
+
+    def restore_state(self, state: dict[str, Any]) -> None:
+        self.unwrapped.ale.restoreState(ale_py.ALEState(np.asarray(state["ale"], dtype=np.uint8).tobytes()))
 
     @property
     def direct(self) -> bool:
@@ -372,3 +382,14 @@ def make_atari_env(
 
     seed_spaces(env, seed)
     return env
+
+
+def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
+              render_mode: str | None = None) -> gym.Env:
+    """The env a pixel model plays: the Atari pipeline, or ``make_image_env`` for another 84x84 frame env."""
+    return make_atari_env(env_id, seed=seed, frame_stack=trained["frame_stack"], render_mode=render_mode)
+
+
+FAMILY = Family("atari", model_env, ids=r"^ALE/|NoFrameskip-v\d+$", plays="pixels",
+                register=lambda: gym.register_envs(ale_py), training_file="algos/dqn_atari.py",
+                raw_steps="raw emulator frames: an agent step of algos/dqn_atari.py is 4 of them")

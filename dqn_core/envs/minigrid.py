@@ -34,7 +34,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core.envs import EpisodeStats, FrameStack, Step, gym_make, seed_spaces
+from dqn_core.envs import Family
+from dqn_core.envs.common import EpisodeStats, FrameStack, Step, gym_make, seed_spaces
 from dqn_core.errors import UsageError
 
 MISSING = 'MiniGrid is not installed; install it with: pip install -e ".[minigrid]"'
@@ -108,3 +109,7 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
     """The env a model plays, from the args it was trained with (``dqn_core.experiment.env_for_model``)."""
     return make_minigrid_env(env_id, seed, frame_stack=trained.get("frame_stack") or 1,
                              n_actions=trained.get("n_actions", 3), render_mode=render_mode)
+
+
+FAMILY = Family("minigrid", model_env, ids=r"^MiniGrid-", register=_register, extras={"minigrid": "minigrid"},
+                training_file="algos/dqn_minigrid.py")

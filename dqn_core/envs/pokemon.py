@@ -49,7 +49,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dqn_core.envs import EpisodeStats, FrameStack, Info, seed_spaces
+from dqn_core.envs import Family
+from dqn_core.envs.common import EpisodeStats, FrameStack, Info, seed_spaces
 from dqn_core.errors import UsageError
 
 MISSING = 'PyBoy is not installed; install it with: pip install -e ".[pyboy]"'
@@ -307,7 +308,7 @@ def write_exploration_map(env: gym.Env, path: str | Path) -> Path:
     return path
 
 
-gym.register(ENV_ID, entry_point="dqn_core.pokemon:PokemonRedEnv")
+gym.register(ENV_ID, entry_point="dqn_core.envs.pokemon:PokemonRedEnv")
 
 
 def make_pokemon_env(rom: str | None, state: str | None = None, seed: int | None = None, *, frame_stack: int = 4,
@@ -341,3 +342,6 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
         raise UsageError(f"the Pokemon Red models play {ENV_ID} only, got {env_id}")
     return make_pokemon_env(trained.get("rom"), trained.get("state"), seed, frame_stack=trained["frame_stack"],
                             render_mode=render_mode, **env_settings(trained))
+
+
+FAMILY = Family("pokemon", model_env, ids=r"^dqn/PokemonRed", training_file="algos/dqn_pokemon_red.py")

@@ -1,7 +1,7 @@
-"""The env layer every game family shares, and the vector-task builder.
+"""What every env family shares.
 
-Nothing here imports ale_py or cv2: a vector, ViZDoom or Game Boy file never loads the emulator
-of another family.
+Nothing here imports ale_py or cv2, or any family's engine: a vector, ViZDoom or Game Boy file
+never loads the emulator of another family.
 
 - ``EpisodeStats(env)``: when a real episode ends (terminated or truncated by the env itself),
   that step's info carries ``info["episode"] = {"r": float, "l": int}``: the raw, unclipped return
@@ -18,18 +18,13 @@ of another family.
 - ``wrapper_chain(env)``: the env and every layer under it, outermost first, the base env last.
 - ``start_new_game(env)``: the next ``reset()`` starts a new full game, also under a wrapper that
   ends learning episodes at life losses. Such a wrapper has a public ``new_game()`` method that
-  promises this (``dqn_core.atari.EpisodicLifeEnv`` does); other layers are left alone.
+  promises this (``dqn_core.envs.atari.EpisodicLifeEnv`` does); other layers are left alone.
 - ``gym_make(env_id, hint="", **kwargs)``: ``gym.make`` whose failures are one line: an unknown id
-  names close matches (``unknown_env_id``); a missing optional dependency names the extra to install.
+  names close matches (``unknown_env_id``); a missing optional dependency names the extra to
+  install (the family registry in ``dqn_core.envs`` says which).
 - ``did_you_mean(name, known, key=None)``: the closest known name, for those lines.
-- ``check_discrete(env, env_id)`` / ``check_vector_obs(env, env_id)``: ``UsageError`` unless the
-  actions are ``Discrete`` / the observation is a flat ``Box`` vector.
-- ``OneHot(env)``: a ``Discrete(n)`` observation (FrozenLake's cell, GridWorld's index) becomes a
-  float32 one-hot vector of length n, ``Box(0, 1, (n,))``.
-- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + ``OneHot`` for a
-  discrete observation + those checks + ``EpisodeStats``, for the MLP files. ``seed`` seeds the
-  action and observation spaces; pass it to the first ``env.reset(seed=...)`` too. Our own ids
-  (``dqn/GridWorld-v0`` and the others of ``dqn_core.gridworld``) are registered on import.
+- ``check_discrete(env, env_id)``: ``UsageError`` unless the actions are ``Discrete``.
+- ``seed_spaces(env, seed)``: seeds the action and observation spaces.
 
 Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so
 ``gym.make(env.spec)`` rebuilds the same chain and gymnasium's ``check_env`` passes on it.
@@ -38,7 +33,6 @@ Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstru
 from __future__ import annotations
 
 import difflib
-import re
 from collections.abc import Callable
 from typing import Any, SupportsFloat
 
@@ -47,34 +41,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from dqn_core import gridworld
 from dqn_core.errors import UsageError
-
-gridworld.register()
 
 Info = dict[str, Any]
 Step = tuple[Any, SupportsFloat, bool, bool, Info]
-
-# gymnasium entry-point module -> the extra of this project that installs what it needs
-_EXTRAS = {"gymnasium.envs.box2d": "box2d", "minigrid": "minigrid"}
-
-
-class OneHot(gym.ObservationWrapper, RecordConstructorArgs):
-    """A Discrete(n) observation as a float32 one-hot vector of length n."""
-
-    def __init__(self, env: gym.Env) -> None:
-        RecordConstructorArgs.__init__(self)
-        gym.ObservationWrapper.__init__(self, env)
-        if not isinstance(env.observation_space, spaces.Discrete):
-            raise TypeError(f"OneHot needs a Discrete observation space, got {env.observation_space}")
-        self.n, self.first = int(env.observation_space.n), int(env.observation_space.start)
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(self.n,), dtype=np.float32)
-
-    def observation(self, observation: Any) -> np.ndarray:
-        vector = np.zeros(self.n, dtype=np.float32)
-        vector[int(observation) - self.first] = 1.0
-        return vector
-
 
 class EpisodeStats(gym.Wrapper, RecordConstructorArgs):
     """Adds ``info["episode"] = {"r", "l"}`` (raw return, length) when the real episode ends."""
@@ -172,8 +142,9 @@ def did_you_mean(name: str, known: list[str], key: Callable[[str], str] | None =
 
 
 def _extra_for(env_id: str) -> str | None:
-    entry = str(gym.registry[env_id].entry_point) if env_id in gym.registry else ""
-    return next((extra for module, extra in _EXTRAS.items() if entry.startswith(module)), None)
+    from dqn_core.envs import extra_for_entry_point  # the registry imports this module: import it late
+
+    return extra_for_entry_point(str(gym.registry[env_id].entry_point) if env_id in gym.registry else "")
 
 
 def gym_make(env_id: str, hint: str = "", **kwargs: Any) -> gym.Env:
@@ -199,27 +170,6 @@ def unknown_env_id(env_id: str, hint: str = "") -> UsageError:
 def check_discrete(env: gym.Env, env_id: str) -> None:
     if not isinstance(env.action_space, spaces.Discrete):
         raise UsageError(f"DQN needs a Discrete action space; {env_id} has {env.action_space}")
-
-
-def check_vector_obs(env: gym.Env, env_id: str) -> None:
-    space = env.observation_space
-    if isinstance(space, spaces.Box) and len(space.shape) >= 2:
-        raise UsageError(f"{env_id} has image observations {space.shape}; use algos/dqn_atari.py for pixels")
-    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-        raise UsageError(f"the MLP Q-network needs a flat Box observation; {env_id} has {space}")
-
-
-def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | None = None) -> gym.Env:
-    if re.search(r"^ALE/|NoFrameskip-v\d+$", env_id):  # without loading the ALE: vector files never do
-        raise UsageError(f"{env_id} is an Atari game with image observations; use algos/dqn_atari.py")
-    env = gym_make(env_id, hint="; for Atari games use algos/dqn_atari.py", render_mode=render_mode)
-    check_discrete(env, env_id)
-    if isinstance(env.observation_space, spaces.Discrete):
-        env = OneHot(env)
-    check_vector_obs(env, env_id)
-    env = EpisodeStats(env)
-    seed_spaces(env, seed)
-    return env
 
 
 def seed_spaces(env: gym.Env, seed: int | None) -> None:
