@@ -14,11 +14,11 @@ from typing import Literal
 import numpy as np
 import torch
 
-from dqn_core.buffers import ReplayBuffer
 from dqn_core.envs.classic import make_classic_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
+from dqn_core.replay.buffers import ReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target

@@ -23,9 +23,9 @@ import torch
 from dqn_core.envs.minigrid import make_minigrid_env
 from dqn_core.experiment import Experiment
 from dqn_core.networks import HiddenState, RecurrentQNetwork
+from dqn_core.replay.sequences import SequenceReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
-from dqn_core.sequences import SequenceReplayBuffer
 from dqn_core.td import dqn_loss, td_target
 
 ALGO = Path(__file__).stem

@@ -23,7 +23,7 @@ from dqn_core.envs.classic import make_classic_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
-from dqn_core.prioritized import PrioritizedReplayBuffer
+from dqn_core.replay.prioritized import PrioritizedReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target

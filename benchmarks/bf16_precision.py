@@ -24,10 +24,10 @@ from pathlib import Path
 import torch
 import tyro
 
-from dqn_core.buffers import FrameReplayBuffer
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.experiment import _numpy
 from dqn_core.networks import build_q_network
+from dqn_core.replay.buffers import FrameReplayBuffer
 from dqn_core.td import dqn_loss, td_target
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

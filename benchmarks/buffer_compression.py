@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from dqn_core.buffers import FrameReplayBuffer
 from dqn_core.checkpoint import (
     CHUNK_BYTES,
     _bytes_of,
@@ -42,6 +41,7 @@ from dqn_core.checkpoint import (
     save_checkpoint,
 )
 from dqn_core.envs.atari import make_atari_env
+from dqn_core.replay.buffers import FrameReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402

@@ -47,9 +47,9 @@ import dqn_core.envs.classic  # noqa: E402
 import dqn_core.evaluation  # noqa: E402
 import dqn_core.run  # noqa: E402
 import dqn_core.td  # noqa: E402
-from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 from dqn_core.experiment import Experiment  # noqa: E402
 from dqn_core.networks import NatureCNN, QNetwork  # noqa: E402
+from dqn_core.replay.buffers import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 
 TASKS = {  # training file, its flags, and the default length of the run
     "pong": ("dqn_atari.py", ["--env-id", "PongNoFrameskip-v4", "--buffer-size", "10000", "--batch-size", "32",

@@ -51,7 +51,7 @@ from dead_units import relu_report  # noqa: E402
 from dqn_core.checkpoint import load_checkpoint  # noqa: E402
 from dqn_core.experiment import _numpy  # noqa: E402
 from dqn_core.networks import NatureCNN  # noqa: E402
-from dqn_core.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
+from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
 from dqn_core.run import clip_grad_norm  # noqa: E402
 from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
 

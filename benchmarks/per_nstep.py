@@ -30,8 +30,8 @@ import numpy as np
 import torch
 import tyro
 
-from dqn_core.buffers import FrameReplayBuffer
-from dqn_core.prioritized import PrioritizedFrameReplayBuffer
+from dqn_core.replay.buffers import FrameReplayBuffer
+from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402

@@ -7,7 +7,7 @@ For each buffer: fill it to capacity with a stream of 84x84 frames stacked by 4 
 steps), then time ``sample(batch)`` *including* the conversion of obs and next_obs to torch tensors,
 as a training step uses it. Buffers compared:
 
-- ours: ``dqn_core.buffers.FrameReplayBuffer`` (each frame once, stacks rebuilt at sample time);
+- ours: ``dqn_core.replay.buffers.FrameReplayBuffer`` (each frame once, stacks rebuilt at sample time);
 - SB3: ``stable_baselines3.common.buffers.ReplayBuffer(optimize_memory_usage=True)`` (a stack per
   transition, next_obs read from the next slot), if stable-baselines3 is installed (``.[bench]``);
 - naive: obs and next_obs stacks both stored, gathered with numpy and wrapped with torch.from_numpy.
@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import tyro
 
-from dqn_core.buffers import FrameReplayBuffer
+from dqn_core.replay.buffers import FrameReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from classic_control import machine  # noqa: E402

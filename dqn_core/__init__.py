@@ -6,12 +6,8 @@ The algorithm's pieces:
 - ``td``          -- TD targets (DQN, Double DQN, C51's projection) and the losses.
 - ``schedules``   -- the linear epsilon schedule.
 
-The replay buffers:
-
-- ``buffers``     -- ``ReplayBuffer`` for vectors, ``FrameReplayBuffer`` (each frame once), n-step windows.
-- ``prioritized`` -- proportional prioritized replay on either buffer.
-- ``sum_tree``    -- the sum tree prioritized replay samples from.
-- ``sequences``   -- ``SequenceReplayBuffer``: windows of consecutive steps for recurrent networks.
+The replay buffers, in ``replay`` (its docstring lists them): uniform (vectors, frames stored once,
+n-step windows), prioritized with its sum tree, and sequences for recurrent networks.
 
 The env families, one module each, behind one registry: ``envs`` (its docstring lists them).
 

@@ -466,8 +466,8 @@ def test_resume_unreadable_file(main, shared: dict, tmp_path: Path, kind: str):
 @pytest.mark.parametrize("damage", ["flipped bytes", "cut chunk"])
 def test_resume_with_a_corrupt_compressed_buffer(main, shared: dict, tmp_path: Path, damage: str):
     """A checkpoint torch reads whole, but one of its compressed buffer chunks is damaged: one line, no run folder."""
-    from dqn_core.buffers import ReplayBuffer
     from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+    from dqn_core.replay.buffers import ReplayBuffer
 
     saved = load_checkpoint(shared["checkpoint"])
     buffer = ReplayBuffer(32, (4,), seed=0)  # the shared run's buffer: CartPole's 4 numbers, --buffer-size 32

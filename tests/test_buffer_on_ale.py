@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dqn_core.buffers import FrameReplayBuffer
 from dqn_core.envs.atari import make_atari_env
+from dqn_core.replay.buffers import FrameReplayBuffer
 
 
 @pytest.mark.parametrize("env_id", ["PongNoFrameskip-v4", "BreakoutNoFrameskip-v4"])

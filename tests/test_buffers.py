@@ -11,10 +11,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import dqn_core.buffers
-from dqn_core.buffers import RESERVED_BYTES, FrameReplayBuffer, ReplayBuffer, saved_rows
+import dqn_core.replay.buffers
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.errors import UsageError
+from dqn_core.replay.buffers import RESERVED_BYTES, FrameReplayBuffer, ReplayBuffer, saved_rows
 
 FRAME = (3, 5)  # tiny frames keep the randomized streams fast; the index math is the same
 
@@ -231,7 +231,7 @@ def test_end_episode_marks_the_cut_and_lets_a_new_episode_start():
 @pytest.mark.parametrize("kind", ["frames", "vector"])
 def test_a_buffer_too_large_for_memory_is_one_line(monkeypatch, kind):
     available = 2 * 10**9
-    monkeypatch.setattr(dqn_core.buffers, "available_memory", lambda: available)
+    monkeypatch.setattr(dqn_core.replay.buffers, "available_memory", lambda: available)
     if kind == "frames":
         make, needed = FrameReplayBuffer, FrameReplayBuffer.memory_needed
         text = "a replay buffer of 1,000,000 transitions needs 7.19 GB, but this machine has 2.00 GB available"
@@ -246,7 +246,7 @@ def test_a_buffer_too_large_for_memory_is_one_line(monkeypatch, kind):
     budget = available - RESERVED_BYTES
     assert needed(fits) <= budget < needed(int(fits * 1.02))  # the largest, give or take 2 %
     assert len(make(fits)) == 0  # and it is accepted
-    monkeypatch.setattr(dqn_core.buffers, "available_memory", lambda: None)  # unknown: no check
+    monkeypatch.setattr(dqn_core.replay.buffers, "available_memory", lambda: None)  # unknown: no check
     make(1_000_000)
 
 
@@ -255,7 +255,7 @@ def test_memory_needed_is_what_the_arrays_hold():
         assert FrameReplayBuffer.memory_needed(capacity, FRAME, stack) == \
             FrameReplayBuffer(capacity, FRAME, stack).nbytes
     assert ReplayBuffer.memory_needed(50, (3, 2), np.float64) == ReplayBuffer(50, (3, 2), np.float64).nbytes
-    assert dqn_core.buffers.available_memory() > 0  # Linux: MemAvailable
+    assert dqn_core.replay.buffers.available_memory() > 0  # Linux: MemAvailable
 
 
 # -- n-step returns -------------------------------------------------------------------------------------------------

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import dqn_core.checkpoint
-from dqn_core.buffers import FrameReplayBuffer, ReplayBuffer
 from dqn_core.checkpoint import MISSING_ZSTD, default_codec, load_checkpoint, pack, save_checkpoint, unpack_into
 from dqn_core.errors import CheckpointError
+from dqn_core.replay.buffers import FrameReplayBuffer, ReplayBuffer
 
 HAVE_ZSTD = importlib.util.find_spec("zstandard") is not None
 CODECS = ["zlib", pytest.param("zstd", marks=pytest.mark.skipif(not HAVE_ZSTD, reason='needs ".[compress]"'))]

@@ -81,7 +81,7 @@ def test_spec_rebuilds_the_same_chain_and_vector_envs(name):
 ])
 def test_a_family_never_loads_another_familys_stack(script, foreign):
     code = ("import importlib.util, sys; sys.path.insert(0, 'algos');"
-            "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.buffers, dqn_core.run;"
+            "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.replay.buffers, dqn_core.run;"
             f"spec = importlib.util.spec_from_file_location('m', {script!r});"
             "module = sys.modules['m'] = importlib.util.module_from_spec(spec); spec.loader.exec_module(module);"
             f"bad = [m for m in {foreign!r} if m in sys.modules];"

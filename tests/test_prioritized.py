@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dqn_core.buffers import FrameReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
-from dqn_core.prioritized import PrioritizedFrameReplayBuffer, PrioritizedReplayBuffer
-from dqn_core.sum_tree import SumTree
+from dqn_core.replay.buffers import FrameReplayBuffer
+from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer, PrioritizedReplayBuffer
+from dqn_core.replay.sum_tree import SumTree
 from tests.test_buffers import FRAME, stream, vector_stream
 
 

@@ -19,7 +19,6 @@ import pytest
 import torch
 
 import tests.fake_envs  # noqa: F401  (registers DriftToy-v0)
-from dqn_core.buffers import ReplayBuffer
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint, unpack
 from dqn_core.envs.atari import make_atari_env
 from dqn_core.envs.classic import make_classic_env
@@ -28,6 +27,7 @@ from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN, QNetwork
+from dqn_core.replay.buffers import ReplayBuffer
 from tests.helpers import ATARI, CLASSIC, ROOT, TINY, run, run_in_process
 
 CARTPOLE = ["--total-timesteps", "2000", "--learning-starts", "500", "--buffer-size", "1000", "--batch-size", "32",

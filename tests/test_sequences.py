@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.networks import HiddenState, RecurrentQNetwork, build_q_network
-from dqn_core.sequences import SequenceReplayBuffer
+from dqn_core.replay.sequences import SequenceReplayBuffer
 
 
 def encode(w: int) -> np.ndarray:

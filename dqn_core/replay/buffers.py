@@ -7,7 +7,7 @@ Both buffers take the same call from the training loop::
 
 ``Batch`` holds ``obs``, ``actions`` (int64), ``rewards``, ``next_obs``, ``discounts``,
 ``terminated`` and ``truncated`` (float32, 0 or 1), ``weights`` (all 1 here; see
-``dqn_core.prioritized``) and ``indices`` (the slots, numpy). For a time-limit truncation
+``dqn_core.replay.prioritized``) and ``indices`` (the slots, numpy). For a time-limit truncation
 ``next_obs`` is the true last observation, not the first one after the reset. The TD target is
 ``rewards + discounts * max_a Q(next_obs, a)`` (``dqn_core.td``), whatever ``n_step`` is.
 

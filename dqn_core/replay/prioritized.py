@@ -9,7 +9,7 @@ take the same arguments as ``ReplayBuffer`` / ``FrameReplayBuffer`` plus ``alpha
 
 Guarantees:
 
-- A ``dqn_core.sum_tree.SumTree`` leaf per slot holds that transition's priority ``p^alpha``. It is
+- A ``dqn_core.replay.sum_tree.SumTree`` leaf per slot holds that transition's priority ``p^alpha``. It is
   positive exactly for the transitions that can be sampled: a new one gets the largest priority
   seen so far (1 before any update) once its n-step window is complete; one the ring can no longer
   rebuild (its frames overwritten, or its slot reused) is cleared to 0 and is never sampled.
@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from dqn_core.buffers import Batch, FrameReplayBuffer, ReplayBuffer
-from dqn_core.sum_tree import SumTree
+from dqn_core.replay.buffers import Batch, FrameReplayBuffer, ReplayBuffer
+from dqn_core.replay.sum_tree import SumTree
 
 
 class _Prioritized:

@@ -28,7 +28,7 @@ A truncated episode's last step keeps its discount (bootstrap from the true last
 terminated one gets 0. ``end_episode()`` cuts the episode still going (a resumed run whose env
 could not be restored): its newest step then bootstraps from the observation the buffer holds.
 
-Saving: ``state_dict`` / ``load_state_dict`` as for ``dqn_core.buffers`` (numpy arrays, plain
+Saving: ``state_dict`` / ``load_state_dict`` as for ``dqn_core.replay.buffers`` (numpy arrays, plain
 numbers and the generator's state, readable with ``weights_only=True``; before the ring has gone
 round once, only the slots written so far).
 """
@@ -40,7 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from dqn_core.buffers import check_memory, load_ring_state, ring_state
+from dqn_core.replay.buffers import check_memory, load_ring_state, ring_state
 
 
 class SequenceBatch(NamedTuple):
