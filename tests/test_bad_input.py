@@ -355,7 +355,7 @@ def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypat
                                                                no_envs: None, algo: str):
     """What the in-process checks rely on, checked by behaviour: the loop is guarded by ``__main__``, and the
     denormal flush comes before the flags are parsed (set after torch has started its worker threads, it does
-    not reach them, and Adam's step stays ~14x slower: benchmarks/denormals.py)."""
+    not reach them, and Adam's step stays ~14x slower: experiments/denormals.py)."""
     calls = []
     monkeypatch.setattr(torch, "set_flush_denormal", lambda on: calls.append(("flush", on)))
 

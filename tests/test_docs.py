@@ -9,7 +9,7 @@ import pytest
 
 from tests.helpers import ROOT
 
-DOCS = ["README.md", "benchmarks/README.md"]
+DOCS = ["README.md", "benchmarks/README.md", "experiments/README.md"]
 
 
 def anchor(heading: str) -> str:
@@ -30,6 +30,17 @@ def test_links_resolve(doc):
             assert (path.parent / file).exists(), f"{doc}: broken link {target}"
         elif fragment:
             assert fragment in anchors, f"{doc}: no heading for #{fragment}"
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_every_artifact_a_doc_names_by_path_exists(doc):
+    """A results file, log, plot or GIF named as a path (`dir/file.ext`) is in the repository: beside the doc, or
+    from its root. Placeholders (`<run>/...`) and the folders a user's own run writes (runs/, sweeps/) are left out."""
+    path = ROOT / doc
+    named = set(re.findall(r"`([^`\s<>*{}]+/[^`\s<>*{}]+\.(?:json|csv|md|png|gif|log|sh))`", path.read_text()))
+    missing = sorted(name for name in named if not name.startswith(("runs/", "sweeps/", "output/", "~", "/"))
+                     and not (path.parent / name).exists() and not (ROOT / name).exists())
+    assert not missing, f"{doc} names files that are not in the repository: {missing}"
 
 
 def test_variant_table_states_the_real_diff_sizes():

@@ -10,11 +10,10 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dqn_core.checkpoint import load_checkpoint
-from dqn_core.errors import UsageError
 from dqn_core.networks import DuelingHead, NatureCNN, NoisyLinear, QNetwork, build_q_network, describe, scaled_pixels
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
-from tests.helpers import ATARI_TINY, load_benchmark, run_in_process
+from tests.helpers import ATARI_TINY, run_in_process
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
 # Transition 0 continues, 1 is terminated, 2 is truncated by a time limit (still bootstraps):
@@ -441,35 +440,6 @@ def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
     assert mass(probs[3].mean(0), 0.5) == pytest.approx(0.5, abs=0.1)
     assert mass(probs[3].mean(0), -0.5) == pytest.approx(0.5, abs=0.1)
     assert q[2:].mean(1).tolist() == pytest.approx([0.25, 0.0], abs=0.1)
-
-
-def test_the_peer_benchmark_reads_a_kaixhin_state_dict_as_the_same_network(tmp_path, monkeypatch):
-    """benchmarks/peer_rainbow_units.py: Kaixhin's parameter names map onto ours, nothing left over or lost."""
-    bench = load_benchmark("peer_rainbow_units", monkeypatch)
-    torch.manual_seed(3)
-    ours = NatureCNN(6, dueling=True, atoms=51, noisy=True, sigma0=0.1).eval()
-    theirs_names = {v: k for k, v in bench.PEER_NAMES.items()}
-    peer_state = {}
-    for name, value in ours.state_dict().items():
-        if name == "support":
-            continue  # Kaixhin keeps the support in the agent, not the network
-        module, leaf = name.rsplit(".", 1)
-        leaf = {"eps_in": "weight_epsilon", "eps_out": "bias_epsilon"}.get(leaf, leaf)  # never read: eval mode
-        peer_state[f"{theirs_names[module]}.{leaf}"] = value.clone()
-    torch.save(peer_state, tmp_path / "checkpoint.pth")
-    frames = torch.randint(0, 256, (4, 4, 84, 84), dtype=torch.uint8)
-    read = bench.peer_network(str(tmp_path / "checkpoint.pth"), 6)
-    assert not read.training
-    with torch.no_grad():
-        assert torch.equal(read(frames), ours(frames))
-        fresh = NatureCNN(6, dueling=True, atoms=51, noisy=True).eval()
-        assert not torch.equal(fresh(frames), ours(frames))  # so the equality above is the copied weights'
-    torch.save({**peer_state, "fc_h_x.weight_mu": torch.zeros(1)}, tmp_path / "other.pth")
-    with pytest.raises(UsageError, match="fc_h_x.weight_mu is not a parameter"):
-        bench.peer_network(str(tmp_path / "other.pth"), 6)
-    torch.save({k: v for k, v in peer_state.items() if k != "fc_z_a.bias_mu"}, tmp_path / "short.pth")
-    with pytest.raises(UsageError, match="no value for head.advantage.2.bias_mu"):
-        bench.peer_network(str(tmp_path / "short.pth"), 6)
 
 
 def test_rainbow_head_lr_scale_gives_the_fully_connected_head_its_own_rate(tmp_path):

@@ -1,6 +1,6 @@
 """Fresh networks trained offline on one checkpoint's replay data: does each head learn to tell states apart?
 
-    python benchmarks/offline_heads.py --checkpoint <run>/checkpoints/rainbow_atari_100000_steps.pt \
+    python experiments/offline_heads.py --checkpoint <run>/checkpoints/rainbow_atari_100000_steps.pt \
         --heads dqn c51 --updates 8000
 
 The checkpoint must hold its replay buffer (``--save-buffer``) and be a ``rainbow_atari.py`` one
@@ -26,7 +26,7 @@ heads the mean entropy of their return distributions (ln 51 = 3.93 is uniform ov
 and for the conv torso's last layer and the head's hidden layer(s) what ``scripts/dead_units.py``
 prints (alive units, spread across states, mean output). With no env in the loop, a head that stays at a low
 spread does so on data that holds what the other heads learn from. Writes
-``benchmarks/results/<--name>.json``.
+``experiments/results/<--name>.json``.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 from dead_units import relu_report  # noqa: E402
 
@@ -182,7 +182,7 @@ if __name__ == "__main__":
         start = time.perf_counter()
         reports = train(head, rb, probe, args, int(saved["network"]["n_actions"]))
         results[head] = {"reports": reports, "seconds": round(time.perf_counter() - start, 1)}
-    out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
+    out = ROOT / "experiments" / "results" / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(),
                                "checkpoint_step": int(saved["step"]), "updates": args.updates, "results": results},
                               indent=2) + "\n")

@@ -1,6 +1,6 @@
 """The Nature-CNN update with its input scaled out of place (``obs.float() / 255``), in place, and in place into NHWC.
 
-    python benchmarks/pixel_scaling.py
+    python experiments/pixel_scaling.py
 
 dqn_atari's update (target forward, online forward, Huber loss, backward, clip at 10, fused Adam)
 on one batch of 32 random frame stacks. The scalings swap in and out of ``dqn_core.networks`` in
@@ -9,7 +9,7 @@ out of place, ``scaled_pixels`` into a tensor of the input's NCHW layout (before
 copy), and ``scaled_pixels`` as ``NatureCNN`` calls it now, writing the NHWC layout its conv
 weights have. The table gives each one's best and median block, and checks that all give the same
 Q-values bit for bit.
-Writes ``benchmarks/results/pixel_scaling.json`` (``pixel_scaling_1thread.json`` with ``OMP_NUM_THREADS=1``).
+Writes ``experiments/results/pixel_scaling.json`` (``pixel_scaling_1thread.json`` with ``OMP_NUM_THREADS=1``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 import dqn_core.networks as networks  # noqa: E402
@@ -75,8 +75,8 @@ if __name__ == "__main__":
         print(f"| {name} | {min(times):.2f} | {statistics.median(times):.2f} |")
     print(f"\nthe same Q-values bit for bit: {same}")
     threads = torch.get_num_threads()
-    out = ROOT / "benchmarks" / "results" / ("pixel_scaling.json" if threads > 1 else "pixel_scaling_1thread.json")
-    command = ("" if threads > 1 else "OMP_NUM_THREADS=1 ") + "python benchmarks/pixel_scaling.py"
+    out = ROOT / "experiments" / "results" / ("pixel_scaling.json" if threads > 1 else "pixel_scaling_1thread.json")
+    command = ("" if threads > 1 else "OMP_NUM_THREADS=1 ") + "python experiments/pixel_scaling.py"
     out.write_text(json.dumps({"command": command, "machine": machine(),
                                "threads": threads, "same_q_values": same,
                                "ms_per_update": {k: [round(t, 3) for t in v] for k, v in blocks.items()}},

@@ -1,6 +1,6 @@
 """How far a bf16-autocast TD update is from the fp32 one, on real Pong replay data.
 
-    python benchmarks/bf16_precision.py --checkpoint runs/<run>/checkpoints/dqn_atari_750000_steps.pt
+    python experiments/bf16_precision.py --checkpoint runs/<run>/checkpoints/dqn_atari_750000_steps.pt
 
 The checkpoint must be a dqn_atari checkpoint saved with ``--save-buffer``. From its replay buffer
 the script samples ``--batches`` batches of 32. For each one it computes the TD update's gradient
@@ -10,7 +10,7 @@ network's last layer in fp32, as ``dqn_core.networks.OutputLinear`` computes it)
 - the cosine similarity between the two gradients (1.0 means the same direction);
 - the mean absolute difference of the TD errors, relative to the fp32 TD errors' mean size.
 
-Writes ``benchmarks/results/<--name>.json`` (default ``bf16_precision``).
+Writes ``experiments/results/<--name>.json`` (default ``bf16_precision``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from dqn_core.networks import build_q_network
 from dqn_core.replay.buffers import FrameReplayBuffer
 from dqn_core.td import dqn_loss, td_target
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 FORMAT_1_NAMES = {"obs_frame": "newest_frame", "history": "frames_back", "continuing": "in_episode"}
@@ -92,7 +92,7 @@ if __name__ == "__main__":
         "td_error_abs_mean_fp32": round(statistics.mean(td_sizes), 4),
     }
     print(json.dumps(result, indent=2))
-    out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
+    out = ROOT / "experiments" / "results" / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), **result},
                               indent=2) + "\n")
     print(f"wrote {out}")

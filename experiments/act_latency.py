@@ -1,13 +1,13 @@
 """Batch-1 greedy action of the Nature CNN: the whole call, each layer on its own, and compiled forms.
 
-    python benchmarks/act_latency.py                  # torch's default threads, then 1 thread
+    python experiments/act_latency.py                  # torch's default threads, then 1 thread
 
 What the training loop calls per step is ``dqn_core.evaluation.greedy_action`` on one uint8 frame
 stack. Next to it: each layer alone on its real input (its own kernel time, the floor any faster
 form of the same network in fp32 still pays), conv1 on a channels-last input (the layout oneDNN
 computes in), ``torch.jit.freeze`` of a trace and ``torch.compile``, each checked against the
 eager Q-values. Each figure is the median of 5 blocks of 400 calls after 200 warm-up calls.
-Writes ``benchmarks/results/act_latency.json``.
+Writes ``experiments/results/act_latency.json``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +85,7 @@ if __name__ == "__main__":
           + "|---" * (len(rows) + 1) + "|")
     for name in rows[0]["layers"]:
         print(f"| {name} | " + " | ".join(f"{r['layers'][name]:.4f}" for r in rows) + " |")
-    out = ROOT / "benchmarks" / "results" / "act_latency.json"
-    out.write_text(json.dumps({"command": "python benchmarks/act_latency.py", "machine": machine(), "rows": rows},
+    out = ROOT / "experiments" / "results" / "act_latency.json"
+    out.write_text(json.dumps({"command": "python experiments/act_latency.py", "machine": machine(), "rows": rows},
                               indent=2) + "\n")
     print(f"wrote {out}")

@@ -1,8 +1,8 @@
 """Where a training cycle of ``algos/dqn_atari.py`` (or ``dqn_cartpole.py``) spends its time, part by part.
 
-    python benchmarks/loop_profile.py                 # Pong, peer_speed's settings, fp32
-    python benchmarks/loop_profile.py --bf16
-    python benchmarks/loop_profile.py --task cartpole
+    python experiments/loop_profile.py                 # Pong, peer_speed's settings, fp32
+    python experiments/loop_profile.py --bf16
+    python experiments/loop_profile.py --task cartpole
 
 1. In the loop: the training file runs unchanged, in this process, with peer_speed.py's settings
    (pong: learning from step 1k, buffer 10k, batch 32, a gradient step every 4 env steps;
@@ -17,7 +17,7 @@
 
 A part that costs more in the loop than on its own loses time to what runs around it (caches,
 sleeping threads), not to its own code. Run it on an idle machine. Writes
-``benchmarks/results/<name>.json``.
+``experiments/results/<name>.json``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -297,9 +297,9 @@ def main(args: Args) -> None:
         print(f"| {name} | {in_loop[name]:.4f} | {ms:.4f} | {in_loop[name] / ms:.2f}x |")
 
     name = args.name or f"loop_profile_{args.task}" + "_bf16" * args.bf16
-    out = ROOT / "benchmarks" / "results" / f"{name}.json"
+    out = ROOT / "experiments" / "results" / f"{name}.json"
     out.write_text(json.dumps({
-        "command": f"python benchmarks/loop_profile.py --task {args.task}" + " --bf16" * args.bf16,
+        "command": f"python experiments/loop_profile.py --task {args.task}" + " --bf16" * args.bf16,
         "machine": machine(), "threads": torch.get_num_threads(), "script": script, "flags": flags,
         "learning_steps": steps, "cycles": cycles, "cycle_ms": round(wall_ms, 4), "steps_per_s": round(sps, 1),
         "page_faults_per_cycle": round(faults, 1),

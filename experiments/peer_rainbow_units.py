@@ -1,6 +1,6 @@
 """scripts/dead_units.py's readout, side by side, on Rainbow networks trained by Kaixhin's PyTorch Rainbow and by ours.
 
-    python benchmarks/peer_rainbow_units.py \\
+    python experiments/peer_rainbow_units.py \\
         --peer "Kaixhin 25k=<results>/checkpoint_25000.pth" "Kaixhin 50k=<results>/checkpoint_50000.pth" \\
         --ours "ours 100k=<run>/checkpoints/rainbow_atari_100000_steps.pt"
 
@@ -14,7 +14,7 @@ buffers left out. Every network sees the same observations, those dead_units.py 
 steps of ``--env-id`` through our wrappers (``dqn_core.envs.atari``), every ``--every``-th kept. Kaixhin's env
 max-pools its two last frames after resizing them rather than before; the observations here are ours.
 
-Prints one table, a row per network and a column per ReLU, and writes ``benchmarks/results/<name>.json``.
+Prints one table, a row per network and a column per ReLU, and writes ``experiments/results/<name>.json``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 from dead_units import observations, relu_report  # noqa: E402
 
@@ -59,7 +59,7 @@ class Args:
     seed: int = 0
     """seed of the env and the random actions"""
     name: str = "peer_rainbow_units"
-    """results file: benchmarks/results/<name>.json"""
+    """results file: experiments/results/<name>.json"""
 
 
 def labelled(item: str) -> tuple[str, str]:
@@ -117,7 +117,7 @@ if __name__ == "__main__":
         cells = [f"{layer['alive']}, {layer['spread']:.4f}" for layer in row["layers"]]
         print(f"| {row['label']} | " + " | ".join(cells) + f" | {row['greedy_actions']} |")
     print("\n(each cell: units alive, spread across states)")
-    out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
-    out.write_text(json.dumps({"command": " ".join(["python", "benchmarks/peer_rainbow_units.py", *sys.argv[1:]]),
+    out = ROOT / "experiments" / "results" / f"{args.name}.json"
+    out.write_text(json.dumps({"command": " ".join(["python", "experiments/peer_rainbow_units.py", *sys.argv[1:]]),
                                "machine": machine(), "observations": len(obs), "networks": rows}, indent=2) + "\n")
     print(f"wrote {out}")

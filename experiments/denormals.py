@@ -1,7 +1,7 @@
 """Adam's step on CPU with denormal floats in its state, with and without flush-to-zero.
 
-    python benchmarks/denormals.py                                  # synthetic state
-    python benchmarks/denormals.py --checkpoint runs/<run>/checkpoints/dqn_atari_500000_steps.pt
+    python experiments/denormals.py                                  # synthetic state
+    python experiments/denormals.py --checkpoint runs/<run>/checkpoints/dqn_atari_500000_steps.pt
 
 Why: in a long Atari run many weights get exactly zero gradient on most updates (inputs from dead
 ReLU units). Adam's moment estimates for them decay by 0.9 and 0.999 per step and spend thousands
@@ -13,7 +13,7 @@ a Nature-CNN (6 actions) and its Adam, either the optimizer state of a real chec
 synthetic one in which half the entries of the moments are denormal and get zero gradient. The
 gradient elsewhere is random. The script times ``optimizer.step()`` (median of 30) for SB3's
 default Adam and for ours (``fused=True``), flush off and on.
-Writes ``benchmarks/results/denormals.json`` (``denormals_checkpoint.json`` with ``--checkpoint``).
+Writes ``experiments/results/denormals.json`` (``denormals_checkpoint.json`` with ``--checkpoint``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,7 +97,7 @@ if __name__ == "__main__":
     print(f"\nstate: {state}\n\n| optimizer | flush denormal | step (ms) |\n|---|---|---|")
     for row in rows:
         print(f"| {row['optimizer']} | {row['flush_denormal']} | {row['step_ms']:.2f} |")
-    out = ROOT / "benchmarks" / "results" / ("denormals_checkpoint.json" if args.checkpoint else "denormals.json")
+    out = ROOT / "experiments" / "results" / ("denormals_checkpoint.json" if args.checkpoint else "denormals.json")
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "state": state,
                                "rows": rows}, indent=2) + "\n")
     print(f"\nwrote {out}")

@@ -1,6 +1,6 @@
 """Time of one Nature-CNN TD update (batch 32) and one batch-1 action, by weight layout and precision.
 
-    python benchmarks/update_time.py              # --rounds N (default 8)
+    python experiments/update_time.py              # --rounds N (default 8)
 
 The update is dqn_atari's: target forward, online forward, Huber loss, backward, gradient clip at
 10, fused Adam step. Each case builds its own network in the same process and warms up 10 times.
@@ -11,7 +11,7 @@ hits every case alike; the table gives each case's median over the rounds. Layou
 autocast over the whole update, as ``--bf16`` does (the network's last layer computes in fp32
 even then, ``dqn_core.networks.OutputLinear``; the version of this script at commit dffcc6d,
 from before that change, timed the update both ways).
-Writes ``benchmarks/results/update_time.json``.
+Writes ``experiments/results/update_time.json``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from dqn_core.networks import NatureCNN
 from dqn_core.run import clip_grad_norm
 from dqn_core.td import dqn_loss, td_target
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from classic_control import machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +100,7 @@ if __name__ == "__main__":
     print("| layout | update | batch-32 update (ms) | batch-1 action (ms) |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['layout']} | {r['update']} | {r['update_ms']} | {r['act_ms']} |")
-    out = ROOT / "benchmarks" / "results" / "update_time.json"
+    out = ROOT / "experiments" / "results" / "update_time.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "rounds": rounds,
                                "rows": rows},
                               indent=2) + "\n")
