@@ -24,7 +24,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
 from dqn_core.replay.buffers import ReplayBuffer
-from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target
 
@@ -35,8 +35,8 @@ ALGO = Path(__file__).stem
 class Args:
     exp_name: str = ALGO
     """name of this experiment (part of the run folder name; no path separators)"""
-    seed: int = 1
-    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
     torch_deterministic: bool = True
     """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
     device: str = "auto"
@@ -47,50 +47,50 @@ class Args:
     """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "MiniGrid-MemoryS7-v0"
     """a MiniGrid id, e.g. MiniGrid-MemoryS7-v0 (the smallest Memory task) or MiniGrid-MemoryS9-v0"""
-    n_actions: int = 3
-    """how many of MiniGrid's actions the agent may use: 3 (left, right, forward) or up to 7, in [1, 7]"""
-    frame_stack: int = 1
-    """views per observation (the last k, stacked), in [1, 64]"""
+    n_actions: within(int, 1, 7) = 3
+    """how many of MiniGrid's actions the agent may use: 3 (left, right, forward) or up to 7"""
+    frame_stack: within(int, 1, 64) = 1
+    """views per observation (the last k, stacked)"""
     hidden: tuple[int, ...] = (128, 128)
     """sizes of the MLP's hidden layers, each in [1, 4096]"""
-    total_timesteps: int = 300_000
-    """environment steps to train for, >= 1"""
-    learning_rate: float = 1e-4
-    """Adam learning rate, > 0"""
-    buffer_size: int = 100_000
-    """replay buffer capacity in transitions, >= 1 (and it must fit in memory)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    target_network_frequency: int = 1000
-    """steps between copies of the online network into the target network, >= 1"""
-    batch_size: int = 32
-    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
-    exploration_initial_eps: float = 1.0
-    """epsilon at the start of training, in [0, 1]"""
-    exploration_final_eps: float = 0.05
-    """epsilon after the exploration phase, in [0, 1]"""
-    exploration_fraction: float = 0.3
-    """fraction of total_timesteps over which epsilon decays linearly to its final value, in [0, 1]"""
-    learning_starts: int = 10_000
-    """steps of random-ish play before the first gradient step, >= 0 (at least --batch-size)"""
-    train_frequency: int = 4
-    """env steps between gradient steps, >= 1"""
+    total_timesteps: within(int, 1) = 300_000
+    """environment steps to train for"""
+    learning_rate: within(float, 0, above=True) = 1e-4
+    """Adam learning rate"""
+    buffer_size: within(int, 1) = 100_000
+    """replay buffer capacity in transitions (and it must fit in memory)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    target_network_frequency: within(int, 1) = 1000
+    """steps between copies of the online network into the target network"""
+    batch_size: within(int, 1) = 32
+    """transitions per gradient step (and at most --buffer-size)"""
+    exploration_initial_eps: within(float, 0, 1) = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: within(float, 0, 1) = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: within(float, 0, 1) = 0.3
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: within(int, 0) = 10_000
+    """steps of random-ish play before the first gradient step (at least --batch-size)"""
+    train_frequency: within(int, 1) = 4
+    """env steps between gradient steps"""
     loss: Literal["mse", "huber"] = "huber"
     """TD loss: Huber (smooth L1, as SB3) or mean squared error"""
     bf16: bool = False
     """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
-    max_grad_norm: float = 10.0
-    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
-    eval_freq: int = 25_000
-    """evaluate every this many steps, >= 0 (0: only at the end)"""
-    eval_episodes: int = 50
-    """episodes per evaluation, >= 1 (many: the success rate is the number to read)"""
-    eval_epsilon: float = 0.0
-    """epsilon of the evaluation policy, in [0, 1] (0: greedy)"""
-    eval_max_steps: int = 10_000
-    """step cap of one evaluation episode, >= 1 (MiniGrid's own step limit ends one first)"""
-    checkpoint_freq: int = 50_000
-    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    max_grad_norm: within(float, 0) = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: within(int, 0) = 25_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 50
+    """episodes per evaluation (many: the success rate is the number to read)"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: within(int, 1) = 10_000
+    """step cap of one evaluation episode (MiniGrid's own step limit ends one first)"""
+    checkpoint_freq: within(int, 0) = 50_000
+    """write a resumable checkpoint every this many steps (0: never)"""
     save_buffer: bool = False
     """put the replay buffer into the checkpoints (exact resume; without it a resume refills the buffer)"""
     resume: str | None = None

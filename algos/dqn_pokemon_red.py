@@ -28,7 +28,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
 from dqn_core.replay.buffers import FrameReplayBuffer
-from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target
 
@@ -39,8 +39,8 @@ ALGO = "dqn_pokemon_red"  # also when run as dqn_pokemon_red_pyboy.py: one algo,
 class Args:
     exp_name: str = ALGO
     """name of this experiment (part of the run folder name; no path separators)"""
-    seed: int = 1
-    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
     torch_deterministic: bool = True
     """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
     device: str = "auto"
@@ -55,75 +55,74 @@ class Args:
     """path to your own Pokemon Red ROM (.gb); required"""
     state: str | None = None
     """PyBoy save state every episode starts from, e.g. past the title menu (None: power-on)"""
-    hold_frames: int = 8
-    """frames each button press is held, >= 1 (and at most --action-frames)"""
-    action_frames: int = 24
-    """frames per agent step: the press, then the release for the rest of them and one more, in [1, 600]"""
+    hold_frames: within(int, 1) = 8
+    """frames each button press is held (and at most --action-frames)"""
+    action_frames: within(int, 1, 600) = 24
+    """frames per agent step: the press, then the release for the rest of them and one more"""
     start_button: bool = False
     """add Start (the menu) to the actions: D-pad, A and B otherwise"""
-    max_episode_steps: int = 2048
-    """agent steps after which an episode is truncated, >= 1"""
-    start_jitter: int = 16
-    """idle frames before an episode's first step, drawn in [0, this]: the game's RNG differs per episode, >= 0"""
-    reward_position: float = 1.0
-    """reward for each (map, x, y) first reached in the episode, >= 0"""
-    reward_map: float = 5.0
-    """reward for each map first entered in the episode, >= 0"""
-    reward_event: float = 2.0
-    """reward per story event flag set beyond the most seen in the episode, >= 0"""
-    reward_badge: float = 20.0
-    """reward per new badge, >= 0"""
-    penalty_revisit: float = 0.05
-    """penalty on each step onto a tile already visited more than --revisit-limit times (loops), >= 0"""
-    revisit_limit: int = 20
-    """visits of one tile in an episode before --penalty-revisit applies, >= 1"""
-    penalty_stuck: float = 0.1
-    """penalty on each step once the position has not changed for --stuck-steps steps (walls, menus), >= 0"""
-    stuck_steps: int = 30
-    """steps without a change of position before --penalty-stuck applies, >= 1"""
-    frame_stack: int = 4
-    """frames per observation, in [1, 64]"""
-    total_timesteps: int = 500_000
-    """agent steps to train for, >= 1"""
-    learning_rate: float = 1e-4
-    """Adam learning rate, > 0"""
-    buffer_size: int = 100_000
-    """replay buffer capacity in transitions, >= 1 (each frame is stored once: ~7.1 KB per transition)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    n_step: int = 3
-    """steps of reward summed before bootstrapping (1: plain DQN): sparse rewards reach earlier steps sooner, in
-    [1, 100]"""
-    target_network_frequency: int = 2000
-    """steps between copies of the online network into the target network, >= 1"""
-    batch_size: int = 32
-    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
-    exploration_initial_eps: float = 1.0
-    """epsilon at the start of training, in [0, 1]"""
-    exploration_final_eps: float = 0.05
-    """epsilon after the exploration phase, in [0, 1]"""
-    exploration_fraction: float = 0.2
-    """fraction of total_timesteps over which epsilon decays linearly to its final value, in [0, 1]"""
-    learning_starts: int = 20_000
-    """steps of random play before the first gradient step, >= 0 (at least --batch-size)"""
-    train_frequency: int = 4
-    """env steps between gradient steps, >= 1"""
+    max_episode_steps: within(int, 1) = 2048
+    """agent steps after which an episode is truncated"""
+    start_jitter: within(int, 0) = 16
+    """idle frames before an episode's first step, drawn in [0, this]: the game's RNG differs per episode"""
+    reward_position: within(float, 0) = 1.0
+    """reward for each (map, x, y) first reached in the episode"""
+    reward_map: within(float, 0) = 5.0
+    """reward for each map first entered in the episode"""
+    reward_event: within(float, 0) = 2.0
+    """reward per story event flag set beyond the most seen in the episode"""
+    reward_badge: within(float, 0) = 20.0
+    """reward per new badge"""
+    penalty_revisit: within(float, 0) = 0.05
+    """penalty on each step onto a tile already visited more than --revisit-limit times (loops)"""
+    revisit_limit: within(int, 1) = 20
+    """visits of one tile in an episode before --penalty-revisit applies"""
+    penalty_stuck: within(float, 0) = 0.1
+    """penalty on each step once the position has not changed for --stuck-steps steps (walls, menus)"""
+    stuck_steps: within(int, 1) = 30
+    """steps without a change of position before --penalty-stuck applies"""
+    frame_stack: within(int, 1, 64) = 4
+    """frames per observation"""
+    total_timesteps: within(int, 1) = 500_000
+    """agent steps to train for"""
+    learning_rate: within(float, 0, above=True) = 1e-4
+    """Adam learning rate"""
+    buffer_size: within(int, 1) = 100_000
+    """replay buffer capacity in transitions (each frame is stored once: ~7.1 KB per transition)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    n_step: within(int, 1, 100) = 3
+    """steps of reward summed before bootstrapping (1: plain DQN): sparse rewards reach earlier steps sooner"""
+    target_network_frequency: within(int, 1) = 2000
+    """steps between copies of the online network into the target network"""
+    batch_size: within(int, 1) = 32
+    """transitions per gradient step (and at most --buffer-size)"""
+    exploration_initial_eps: within(float, 0, 1) = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: within(float, 0, 1) = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: within(float, 0, 1) = 0.2
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: within(int, 0) = 20_000
+    """steps of random play before the first gradient step (at least --batch-size)"""
+    train_frequency: within(int, 1) = 4
+    """env steps between gradient steps"""
     loss: Literal["mse", "huber"] = "huber"
     """TD loss: Huber (smooth L1, as SB3) or mean squared error"""
     bf16: bool = False
     """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
-    max_grad_norm: float = 10.0
-    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
-    eval_freq: int = 50_000
-    """evaluate (and draw the exploration maps) every this many steps, >= 0 (0: only at the end)"""
-    eval_episodes: int = 3
-    """episodes of --max-episode-steps steps per evaluation, >= 1"""
-    eval_epsilon: float = 0.0
-    """epsilon of the evaluation policy, in [0, 1] (0: greedy)"""
-    eval_max_steps: int = 100_000
-    """step cap of one evaluation episode, >= 1 (--max-episode-steps ends one first)"""
-    checkpoint_freq: int = 50_000
-    """write a resumable checkpoint (the emulator's state included) every this many steps, >= 0 (0: never)"""
+    max_grad_norm: within(float, 0) = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: within(int, 0) = 50_000
+    """evaluate (and draw the exploration maps) every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 3
+    """episodes of --max-episode-steps steps per evaluation"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: within(int, 1) = 100_000
+    """step cap of one evaluation episode (--max-episode-steps ends one first)"""
+    checkpoint_freq: within(int, 0) = 50_000
+    """write a resumable checkpoint (the emulator's state included) every this many steps (0: never)"""
     save_buffer: bool = False
     """put the replay buffer into the checkpoints (exact resume; without it a resume refills the buffer)"""
     resume: str | None = None

@@ -19,7 +19,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
 from dqn_core.replay.buffers import ReplayBuffer
-from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import dqn_loss, td_target
 
@@ -30,8 +30,8 @@ ALGO = Path(__file__).stem
 class Args:
     exp_name: str = ALGO
     """name of this experiment (part of the run folder name; no path separators)"""
-    seed: int = 1
-    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
     torch_deterministic: bool = True
     """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
     device: str = "auto"
@@ -44,46 +44,46 @@ class Args:
     """gymnasium id of a task with a Box or Discrete (one-hot encoded) observation and Discrete actions"""
     hidden: tuple[int, ...] = (120, 84)
     """sizes of the MLP's hidden layers (CleanRL's CartPole network), each in [1, 4096]"""
-    total_timesteps: int = 500_000
-    """environment steps to train for, >= 1"""
-    learning_rate: float = 2.5e-4
-    """Adam learning rate, > 0"""
-    buffer_size: int = 10_000
-    """replay buffer capacity in transitions, >= 1 (and it must fit in memory)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    target_network_frequency: int = 500
-    """steps between copies of the online network into the target network, >= 1"""
-    batch_size: int = 128
-    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
-    exploration_initial_eps: float = 1.0
-    """epsilon at the start of training, in [0, 1]"""
-    exploration_final_eps: float = 0.05
-    """epsilon after the exploration phase, in [0, 1]"""
-    exploration_fraction: float = 0.5
-    """fraction of total_timesteps over which epsilon decays linearly to its final value, in [0, 1]"""
-    learning_starts: int = 10_000
-    """steps of random-ish play before the first gradient step, >= 0 (at least --batch-size)"""
-    train_frequency: int = 10
-    """env steps between gradient steps, >= 1"""
-    n_step: int = 3
-    """steps of reward summed before bootstrapping (1: plain DQN), in [1, 100]"""
+    total_timesteps: within(int, 1) = 500_000
+    """environment steps to train for"""
+    learning_rate: within(float, 0, above=True) = 2.5e-4
+    """Adam learning rate"""
+    buffer_size: within(int, 1) = 10_000
+    """replay buffer capacity in transitions (and it must fit in memory)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    target_network_frequency: within(int, 1) = 500
+    """steps between copies of the online network into the target network"""
+    batch_size: within(int, 1) = 128
+    """transitions per gradient step (and at most --buffer-size)"""
+    exploration_initial_eps: within(float, 0, 1) = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: within(float, 0, 1) = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: within(float, 0, 1) = 0.5
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: within(int, 0) = 10_000
+    """steps of random-ish play before the first gradient step (at least --batch-size)"""
+    train_frequency: within(int, 1) = 10
+    """env steps between gradient steps"""
+    n_step: within(int, 1, 100) = 3
+    """steps of reward summed before bootstrapping (1: plain DQN)"""
     loss: Literal["mse", "huber"] = "mse"
     """TD loss: mean squared error or Huber (smooth L1)"""
     bf16: bool = False
     """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
-    max_grad_norm: float = 0.0
-    """clip the gradient's global norm to this, >= 0 (0, as in CleanRL's CartPole file: no clipping)"""
-    eval_freq: int = 100_000
-    """evaluate every this many steps, >= 0 (0: only at the end)"""
-    eval_episodes: int = 10
-    """episodes per evaluation, >= 1"""
-    eval_epsilon: float = 0.0
-    """epsilon of the evaluation policy, in [0, 1] (0: greedy)"""
-    eval_max_steps: int = 10_000
-    """step cap of one evaluation episode, >= 1, so a stuck policy cannot hang the run"""
-    checkpoint_freq: int = 0
-    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    max_grad_norm: within(float, 0) = 0.0
+    """clip the gradient's global norm to this (0, as in CleanRL's CartPole file: no clipping)"""
+    eval_freq: within(int, 0) = 100_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 10
+    """episodes per evaluation"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: within(int, 1) = 10_000
+    """step cap of one evaluation episode, so a stuck policy cannot hang the run"""
+    checkpoint_freq: within(int, 0) = 0
+    """write a resumable checkpoint every this many steps (0: never)"""
     save_buffer: bool = False
     """put the replay buffer into the checkpoints (exact resume; without it a resume refills the buffer)"""
     resume: str | None = None

@@ -21,7 +21,7 @@ import numpy as np
 
 from dqn_core.envs.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
 from dqn_core.errors import UsageError
-from dqn_core.run import parse_args
+from dqn_core.run import parse_args, within
 from dqn_core.schedules import linear_schedule
 
 
@@ -29,24 +29,24 @@ from dqn_core.schedules import linear_schedule
 class Args:
     map_file: str | None = None
     """text file with the map (# wall, S start, G goal, T trap, . floor); default: dqn_core.envs.gridworld's map"""
-    seed: int = 1
-    """seed of the exploration, in [0, 4294967295]"""
-    total_timesteps: int = 20_000
-    """environment steps to learn for, >= 1"""
-    learning_rate: float = 0.5
-    """step size alpha of the table update, > 0 (1 at most makes sense)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    exploration_initial_eps: float = 1.0
-    """epsilon at the start, in [0, 1]"""
-    exploration_final_eps: float = 0.05
-    """epsilon after the exploration phase, in [0, 1]"""
-    exploration_fraction: float = 0.5
-    """fraction of total_timesteps over which epsilon decays linearly to its final value, in [0, 1]"""
-    step_cost: float = 0.01
-    """reward lost per step, in [0, 1]"""
-    max_steps: int = 100
-    """steps after which an episode is truncated, >= 1"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of the exploration"""
+    total_timesteps: within(int, 1) = 20_000
+    """environment steps to learn for"""
+    learning_rate: within(float, 0, above=True) = 0.5
+    """step size alpha of the table update (1 at most makes sense)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    exploration_initial_eps: within(float, 0, 1) = 1.0
+    """epsilon at the start"""
+    exploration_final_eps: within(float, 0, 1) = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: within(float, 0, 1) = 0.5
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    step_cost: within(float, 0, 1) = 0.01
+    """reward lost per step"""
+    max_steps: within(int, 1) = 100
+    """steps after which an episode is truncated"""
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import QNetwork
 from dqn_core.replay.prioritized import PrioritizedReplayBuffer
-from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target
 
@@ -35,8 +35,8 @@ ALGO = Path(__file__).stem
 class Args:
     exp_name: str = ALGO
     """name of this experiment (part of the run folder name; no path separators)"""
-    seed: int = 1
-    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
     torch_deterministic: bool = True
     """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
     device: str = "auto"
@@ -49,59 +49,59 @@ class Args:
     """gymnasium id of a task with a Box or Discrete (one-hot encoded) observation and Discrete actions"""
     hidden: tuple[int, ...] = (120, 84)
     """sizes of the MLP's hidden layers (CleanRL's CartPole network), each in [1, 4096]"""
-    total_timesteps: int = 500_000
-    """environment steps to train for, >= 1"""
-    learning_rate: float = 2.5e-4
-    """Adam learning rate, > 0"""
-    adam_eps: float = 1.5e-4
-    """Adam's epsilon (the paper's 1.5e-4), > 0"""
-    buffer_size: int = 10_000
-    """replay buffer capacity in transitions, >= 1 (and it must fit in memory)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    target_network_frequency: int = 500
-    """steps between copies of the online network into the target network, >= 1"""
-    batch_size: int = 128
-    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
-    learning_starts: int = 10_000
-    """steps of play before the first gradient step, >= 0 (at least --batch-size)"""
-    train_frequency: int = 10
-    """env steps between gradient steps, >= 1"""
-    n_step: int = 3
-    """steps of reward summed before bootstrapping, in [1, 100]"""
-    per_alpha: float = 0.5
-    """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps, in [0, 1]"""
-    per_beta0: float = 0.4
-    """importance-sampling exponent at the start, raised linearly to 1 by the end of training, in [0, 1]"""
-    per_eps: float = 1e-6
-    """added to each priority so that none is 0, > 0"""
-    atoms: int = 51
-    """atoms of the return distribution (C51), in [2, 1001]"""
-    v_min: float = -100.0
-    """lowest value of the distribution's support: it must cover the task's returns, in [-1000000, 1000000]"""
-    v_max: float = 100.0
-    """highest value of the support, in [-1000000, 1000000] (and above --v-min)"""
-    noisy_sigma0: float = 0.5
-    """initial noise scale of the noisy layers, sigma = sigma0 / sqrt(fan-in), >= 0"""
-    exploration_steps: int = 0
-    """steps over which epsilon-greedy on top of the noisy policy falls from 1 to --exploration-final-eps, >= 0
+    total_timesteps: within(int, 1) = 500_000
+    """environment steps to train for"""
+    learning_rate: within(float, 0, above=True) = 2.5e-4
+    """Adam learning rate"""
+    adam_eps: within(float, 0, above=True) = 1.5e-4
+    """Adam's epsilon (the paper's 1.5e-4)"""
+    buffer_size: within(int, 1) = 10_000
+    """replay buffer capacity in transitions (and it must fit in memory)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    target_network_frequency: within(int, 1) = 500
+    """steps between copies of the online network into the target network"""
+    batch_size: within(int, 1) = 128
+    """transitions per gradient step (and at most --buffer-size)"""
+    learning_starts: within(int, 0) = 10_000
+    """steps of play before the first gradient step (at least --batch-size)"""
+    train_frequency: within(int, 1) = 10
+    """env steps between gradient steps"""
+    n_step: within(int, 1, 100) = 3
+    """steps of reward summed before bootstrapping"""
+    per_alpha: within(float, 0, 1) = 0.5
+    """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps"""
+    per_beta0: within(float, 0, 1) = 0.4
+    """importance-sampling exponent at the start, raised linearly to 1 by the end of training"""
+    per_eps: within(float, 0, above=True) = 1e-6
+    """added to each priority so that none is 0"""
+    atoms: within(int, 2, 1001) = 51
+    """atoms of the return distribution (C51)"""
+    v_min: within(float, -1e6, 1e6) = -100.0
+    """lowest value of the distribution's support: it must cover the task's returns"""
+    v_max: within(float, -1e6, 1e6) = 100.0
+    """highest value of the support (and above --v-min)"""
+    noisy_sigma0: within(float, 0) = 0.5
+    """initial noise scale of the noisy layers, sigma = sigma0 / sqrt(fan-in)"""
+    exploration_steps: within(int, 0) = 0
+    """steps over which epsilon-greedy on top of the noisy policy falls from 1 to --exploration-final-eps
     (0: none, the paper's; Dopamine's Rainbow, which has no noisy layers, falls to 0.01 over 250k steps)"""
-    exploration_final_eps: float = 0.0
-    """epsilon of that layer after --exploration-steps, in [0, 1] (0: the noise alone explores from there)"""
+    exploration_final_eps: within(float, 0, 1) = 0.0
+    """epsilon of that layer after --exploration-steps (0: the noise alone explores from there)"""
     bf16: bool = False
     """compute the update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
-    max_grad_norm: float = 10.0
-    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
-    eval_freq: int = 100_000
-    """evaluate every this many steps, >= 0 (0: only at the end)"""
-    eval_episodes: int = 10
-    """episodes per evaluation, >= 1"""
-    eval_epsilon: float = 0.0
-    """epsilon of the evaluation policy, in [0, 1] (0: greedy, with the noise-free network)"""
-    eval_max_steps: int = 10_000
-    """step cap of one evaluation episode, >= 1, so a stuck policy cannot hang the run"""
-    checkpoint_freq: int = 0
-    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    max_grad_norm: within(float, 0) = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: within(int, 0) = 100_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 10
+    """episodes per evaluation"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy, with the noise-free network)"""
+    eval_max_steps: within(int, 1) = 10_000
+    """step cap of one evaluation episode, so a stuck policy cannot hang the run"""
+    checkpoint_freq: within(int, 0) = 0
+    """write a resumable checkpoint every this many steps (0: never)"""
     save_buffer: bool = False
     """put the replay buffer and its priorities into the checkpoints (exact resume)"""
     resume: str | None = None

@@ -26,7 +26,7 @@ from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
-from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
 from dqn_core.td import categorical_loss, categorical_target
 
@@ -37,8 +37,8 @@ ALGO = Path(__file__).stem
 class Args:
     exp_name: str = ALGO
     """name of this experiment (part of the run folder name; no path separators)"""
-    seed: int = 1
-    """seed of python, numpy, torch and the env, in [0, 4294967295]"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
     torch_deterministic: bool = True
     """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
     device: str = "auto"
@@ -51,65 +51,64 @@ class Args:
     """the env: Crafter, registered by dqn_core.envs.crafter (the only one this file plays)"""
     color: bool = False
     """keep the 64x64 frames in color (3 channels each) instead of grayscale"""
-    episode_length: int = 10_000
-    """steps after which Crafter truncates an episode, >= 1 (the benchmark's 10k)"""
-    frame_stack: int = 4
-    """frames per observation, in [1, 64]"""
-    total_timesteps: int = 1_000_000
-    """agent steps to train for, >= 1 (the Crafter benchmark's budget is 1M)"""
-    learning_rate: float = 6.25e-5
-    """Adam learning rate (the paper's 0.0000625), > 0"""
-    adam_eps: float = 1.5e-4
-    """Adam's epsilon (the paper's 1.5e-4), > 0"""
-    buffer_size: int = 100_000
-    """replay buffer capacity in transitions, >= 1 (each frame is stored once: ~4.1 KB per gray transition)"""
-    gamma: float = 0.99
-    """discount factor, in [0, 1]"""
-    target_network_frequency: int = 8_000
-    """steps between copies of the online network into the target network (the paper's 32k frames), >= 1"""
-    batch_size: int = 32
-    """transitions per gradient step, >= 1 (and at most --buffer-size)"""
-    learning_starts: int = 20_000
-    """steps of play before the first gradient step (the paper's 80k frames), >= 0 (at least --batch-size)"""
-    train_frequency: int = 4
-    """env steps between gradient steps, >= 1"""
-    n_step: int = 3
-    """steps of reward summed before bootstrapping, in [1, 100]"""
-    per_alpha: float = 0.5
-    """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps, in [0, 1]"""
-    per_beta0: float = 0.4
-    """importance-sampling exponent at the start, raised linearly to 1 by the end of training, in [0, 1]"""
-    per_eps: float = 1e-6
-    """added to each priority so that none is 0, > 0"""
-    atoms: int = 51
-    """atoms of the return distribution (C51), in [2, 1001]"""
-    v_min: float = -10.0
-    """lowest value of the distribution's support (Crafter pays 1 per achievement, 0.1 per health point), in
-    [-1000000, 1000000]"""
-    v_max: float = 10.0
-    """highest value of the support, in [-1000000, 1000000] (and above --v-min)"""
-    noisy_sigma0: float = 0.5
-    """initial noise scale of the noisy layers, sigma = sigma0 / sqrt(fan-in), >= 0"""
-    exploration_steps: int = 0
-    """steps over which epsilon-greedy on top of the noisy policy falls from 1 to --exploration-final-eps, >= 0
+    episode_length: within(int, 1) = 10_000
+    """steps after which Crafter truncates an episode (the benchmark's 10k)"""
+    frame_stack: within(int, 1, 64) = 4
+    """frames per observation"""
+    total_timesteps: within(int, 1) = 1_000_000
+    """agent steps to train for (the Crafter benchmark's budget is 1M)"""
+    learning_rate: within(float, 0, above=True) = 6.25e-5
+    """Adam learning rate (the paper's 0.0000625)"""
+    adam_eps: within(float, 0, above=True) = 1.5e-4
+    """Adam's epsilon (the paper's 1.5e-4)"""
+    buffer_size: within(int, 1) = 100_000
+    """replay buffer capacity in transitions (each frame is stored once: ~4.1 KB per gray transition)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    target_network_frequency: within(int, 1) = 8_000
+    """steps between copies of the online network into the target network (the paper's 32k frames)"""
+    batch_size: within(int, 1) = 32
+    """transitions per gradient step (and at most --buffer-size)"""
+    learning_starts: within(int, 0) = 20_000
+    """steps of play before the first gradient step (the paper's 80k frames) (at least --batch-size)"""
+    train_frequency: within(int, 1) = 4
+    """env steps between gradient steps"""
+    n_step: within(int, 1, 100) = 3
+    """steps of reward summed before bootstrapping"""
+    per_alpha: within(float, 0, 1) = 0.5
+    """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps"""
+    per_beta0: within(float, 0, 1) = 0.4
+    """importance-sampling exponent at the start, raised linearly to 1 by the end of training"""
+    per_eps: within(float, 0, above=True) = 1e-6
+    """added to each priority so that none is 0"""
+    atoms: within(int, 2, 1001) = 51
+    """atoms of the return distribution (C51)"""
+    v_min: within(float, -1e6, 1e6) = -10.0
+    """lowest value of the distribution's support (Crafter pays 1 per achievement, 0.1 per health point)"""
+    v_max: within(float, -1e6, 1e6) = 10.0
+    """highest value of the support (and above --v-min)"""
+    noisy_sigma0: within(float, 0) = 0.5
+    """initial noise scale of the noisy layers, sigma = sigma0 / sqrt(fan-in)"""
+    exploration_steps: within(int, 0) = 0
+    """steps over which epsilon-greedy on top of the noisy policy falls from 1 to --exploration-final-eps
     (0: none, the paper's; Dopamine's Rainbow, which has no noisy layers, falls to 0.01 over 250k steps)"""
-    exploration_final_eps: float = 0.0
-    """epsilon of that layer after --exploration-steps, in [0, 1] (0: the noise alone explores from there)"""
+    exploration_final_eps: within(float, 0, 1) = 0.0
+    """epsilon of that layer after --exploration-steps (0: the noise alone explores from there)"""
     bf16: bool = False
     """compute the update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
-    max_grad_norm: float = 10.0
-    """clip the gradient's global norm to this, >= 0 (0 turns clipping off)"""
-    eval_freq: int = 100_000
-    """evaluate every this many steps, >= 0 (0: only at the end)"""
-    eval_episodes: int = 10
-    """full episodes (until death or --episode-length steps) per evaluation, >= 1"""
-    eval_epsilon: float = 0.0
-    """epsilon of the evaluation policy, in [0, 1] (0: greedy, with the noise-free network)"""
-    eval_max_steps: int = 10_000
-    """step cap of one evaluation episode, >= 1 (Crafter ends one at --episode-length itself; a capped episode
+    max_grad_norm: within(float, 0) = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: within(int, 0) = 100_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 10
+    """full episodes (until death or --episode-length steps) per evaluation"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy, with the noise-free network)"""
+    eval_max_steps: within(int, 1) = 10_000
+    """step cap of one evaluation episode (Crafter ends one at --episode-length itself; a capped episode
     counts no achievements)"""
-    checkpoint_freq: int = 100_000
-    """write a resumable checkpoint every this many steps, >= 0 (0: never)"""
+    checkpoint_freq: within(int, 0) = 100_000
+    """write a resumable checkpoint every this many steps (0: never)"""
     save_buffer: bool = False
     """put the replay buffer and its priorities into the checkpoints (exact resume; ~4.1 KB per gray transition)"""
     resume: str | None = None

@@ -6,11 +6,11 @@
   run folder defaults to the one the checkpoint sits in). From then on the errors of
   ``dqn_core.errors`` print one line, ``error: ...``, and exit with code 2 (bad input) or 3
   (training diverged) instead of a traceback.
-- ``RANGES``: the valid range of every numeric flag of every file, by field name. Each field's
-  docstring states its range in the same words (``Range.text``, e.g. ``>= 1``, ``in [0, 1]``), so
-  ``--help`` shows it; a test fails when a numeric flag has no entry here. ``check_args`` checks
-  each numeric field ``args`` has, then the settings that only fail together (batch size larger
-  than the buffer, ...), ``--device`` and the folder names.
+- ``within(kind, low, high=None, above=False)``: the annotation of a numeric flag, its valid range
+  beside it in the file's ``Args`` (``gamma: within(float, 0, 1) = 0.99``), shown by ``--help``. A
+  numeric flag without one is refused in one line naming the file and the flag. ``check_args``
+  checks each numeric field ``args`` has against its range, then the settings that only fail
+  together (batch size larger than the buffer, ...), ``--device`` and the folder names.
 - ``pick_device(name, bf16=False)``: ``auto`` takes CUDA, then MPS, then the CPU; an unavailable
   device, a CUDA index that does not exist, or ``--bf16`` where bfloat16 autocast is not supported
   (MPS, CUDA before Ampere) is one ``UsageError`` line.
@@ -36,12 +36,14 @@ import os
 import random
 import sys
 import time
+import typing
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 import torch
+import tyro
 
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
@@ -90,77 +92,34 @@ class Range:
         return low_ok and (self.high is None or value <= self.high)
 
 
-UNIT = Range(0.0, 1.0)
-RANGES: dict[str, Range] = {
-    # training files
-    "seed": Range(0, 2**32 - 1),
-    "total_timesteps": Range(1),
-    "learning_rate": Range(0, above=True),
-    "buffer_size": Range(1),
-    "gamma": UNIT,
-    "target_network_frequency": Range(1),
-    "batch_size": Range(1),
-    "exploration_initial_eps": UNIT,
-    "exploration_final_eps": UNIT,
-    "exploration_steps": Range(0),
-    "exploration_fraction": UNIT,
-    "learning_starts": Range(0),
-    "train_frequency": Range(1),
-    "max_grad_norm": Range(0),
-    "eval_freq": Range(0),
-    "eval_episodes": Range(1),
-    "eval_epsilon": UNIT,
-    "eval_max_steps": Range(1),
-    "checkpoint_freq": Range(0),
-    "frame_stack": Range(1, 64),
-    "n_step": Range(1, 100),
-    "per_alpha": UNIT,
-    "per_beta0": UNIT,
-    "per_eps": Range(0, above=True),
-    "adam_eps": Range(0, above=True),
-    "head_lr_scale": Range(0, above=True),
-    "atoms": Range(2, 1001),
-    "v_min": Range(-1e6, 1e6),
-    "v_max": Range(-1e6, 1e6),
-    "noisy_sigma0": Range(0),
-    "step_cost": UNIT,
-    "frame_skip": Range(1, 64),
-    "reward_scale": Range(0, above=True),
-    "episode_length": Range(1),
-    "n_actions": Range(1, 7),
-    "sequence_length": Range(1, 1000),
-    "burn_in": Range(0, 1000),
-    "lstm_size": Range(1, 4096),
-    "hold_frames": Range(1),
-    "action_frames": Range(1, 600),
-    "max_episode_steps": Range(1),
-    "start_jitter": Range(0),
-    "reward_position": Range(0),
-    "reward_map": Range(0),
-    "reward_event": Range(0),
-    "reward_badge": Range(0),
-    "penalty_revisit": Range(0),
-    "revisit_limit": Range(1),
-    "penalty_stuck": Range(0),
-    "stuck_steps": Range(1),
-    # scripts/check_task.py, scripts/dead_units.py
-    "steps": Range(1),
-    "every": Range(1),
-    # scripts/render.py
-    "max_steps": Range(1),
-    "games": Range(1),
-    "render_every": Range(1),
-    "fps": Range(1, 100),
-    "scale": Range(1, 16),
-    "epsilon": UNIT,
-}
+def within(kind: type, low: float, high: float | None = None, above: bool = False) -> Any:
+    """The annotation of a numeric flag with its valid range, ``Annotated[kind, Range(...)]``: ``check_args``
+    refuses values outside it and ``--help`` shows it after the field's docstring, e.g. ``(in [0, 1], default:
+    0.99)``. Write ``gamma: within(float, 0, 1) = 0.99`` in a file's ``Args``."""
+    valid = Range(low, high, above)
+    shown = tyro.conf.arg(help_behavior_hint=lambda default: f"({valid.text}, default: {default})")
+    return Annotated[kind, valid, shown]
+
 
 DEVICES = "auto, cpu, cuda, cuda:N or mps"
 
 
-def numeric_fields(cls: type) -> list[dataclasses.Field]:
-    """The int and float fields of a dataclass (bools are not numbers here)."""
-    return [f for f in dataclasses.fields(cls) if f.type in (int, float, "int", "float")]
+def numeric_fields(cls: type) -> dict[str, Range | None]:
+    """The int and float fields of a dataclass (bools are not numbers here), each with its ``within`` range or None."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    fields = {}
+    for field in dataclasses.fields(cls):
+        hint = hints[field.name]
+        kind, extras = (typing.get_args(hint)[0], hint.__metadata__) if hasattr(hint, "__metadata__") else (hint, ())
+        if kind in (int, float):
+            fields[field.name] = next((x for x in extras if isinstance(x, Range)), None)
+    return fields
+
+
+def _source(cls: type) -> str:
+    """The file that defines ``cls``, relative to the working directory when it is below it."""
+    path = Path(getattr(sys.modules.get(cls.__module__), "__file__", None) or cls.__module__).resolve()
+    return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
 
 
 def check_args(args: Any) -> None:
@@ -171,11 +130,11 @@ def check_args(args: Any) -> None:
         if not ok:
             raise UsageError(message)
 
-    for field in numeric_fields(type(args)):
-        valid = RANGES.get(field.name)
+    for name, valid in numeric_fields(type(args)).items():
         if valid is None:
-            raise UsageError(f"{flag(field.name)} has no stated range in dqn_core.run.RANGES; add one")
-        need(a[field.name] in valid, f"{flag(field.name)} must be {valid.text}, got {a[field.name]}")
+            raise UsageError(f"{_source(type(args))}: {flag(name)} has no stated range; annotate it in Args as "
+                             f"{name}: within(int or float, low, high) = ...")
+        need(a[name] in valid, f"{flag(name)} must be {valid.text}, got {a[name]}")
     if "hold_frames" in a and "action_frames" in a:
         need(a["hold_frames"] <= a["action_frames"], f"--hold-frames {a['hold_frames']} is longer than the step, "
              f"--action-frames {a['action_frames']}; hold a button for at most the frames of one step")

@@ -31,17 +31,17 @@ from gymnasium import spaces
 
 from dqn_core.envs import Family, families, family_for
 from dqn_core.envs.common import gym_make
-from dqn_core.run import parse_args
+from dqn_core.run import parse_args, within
 
 
 @dataclass
 class Args:
     env_id: str
     """gymnasium id to probe"""
-    steps: int = 10_000
-    """random-policy steps to play, >= 1"""
-    seed: int = 0
-    """seed of the env and the random actions, in [0, 4294967295]"""
+    steps: within(int, 1) = 10_000
+    """random-policy steps to play"""
+    seed: within(int, 0, 2**32 - 1) = 0
+    """seed of the env and the random actions"""
 
 
 def owner(env_id: str) -> Family | None:

@@ -27,19 +27,19 @@ import torch
 
 from dqn_core.errors import UsageError
 from dqn_core.experiment import env_for_model, load_model
-from dqn_core.run import parse_args
+from dqn_core.run import parse_args, within
 
 
 @dataclass
 class Args:
     model: str
     """model file or checkpoint to inspect"""
-    steps: int = 1000
-    """random-action steps to play, >= 1"""
-    every: int = 10
-    """keep every this many observations, >= 1"""
-    seed: int = 0
-    """seed of the env and the random actions, in [0, 4294967295]"""
+    steps: within(int, 1) = 1000
+    """random-action steps to play"""
+    every: within(int, 1) = 10
+    """keep every this many observations"""
+    seed: within(int, 0, 2**32 - 1) = 0
+    """seed of the env and the random actions"""
 
 
 def observations(env, steps: int, every: int, seed: int) -> np.ndarray:

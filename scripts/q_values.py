@@ -23,7 +23,7 @@ from dqn_core.envs.common import wrapper_chain
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model
-from dqn_core.run import parse_args, pick_device
+from dqn_core.run import parse_args, pick_device, within
 
 NAMES = {"LunarLander-v3": ["nothing", "left engine", "main engine", "right engine"],
          "CartPole-v1": ["push left", "push right"], "MountainCar-v0": ["left", "none", "right"],
@@ -38,12 +38,12 @@ class Args:
     """image to write (.png, .svg, .pdf); the CSV goes beside it"""
     env_id: str | None = None
     """env to play; None: the one the model was trained on"""
-    max_steps: int = 1000
-    """agent steps at most, >= 1"""
-    epsilon: float = 0.0
-    """probability of a random action, in [0, 1] (0: greedy)"""
-    seed: int = 0
-    """seed of the env and the random actions, in [0, 4294967295]"""
+    max_steps: within(int, 1) = 1000
+    """agent steps at most"""
+    epsilon: within(float, 0, 1) = 0.0
+    """probability of a random action (0: greedy)"""
+    seed: within(int, 0, 2**32 - 1) = 0
+    """seed of the env and the random actions"""
     device: str = "cpu"
     """auto, cpu, cuda, cuda:N or mps"""
 

@@ -24,7 +24,7 @@ from dqn_core.envs.common import episode_stats
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model
-from dqn_core.run import parse_args, pick_device
+from dqn_core.run import parse_args, pick_device, within
 
 
 @dataclass
@@ -35,20 +35,20 @@ class Args:
     """where to write the replay: .gif or .mp4"""
     env_id: str | None = None
     """env to play; None: the one the model was trained on"""
-    max_steps: int = 1800
-    """agent steps to play in all, >= 1 (games are restarted until this is reached, or --games)"""
-    games: int = 1
-    """stop after this many finished games, >= 1"""
-    render_every: int = 6
-    """keep one screen every this many agent steps, >= 1"""
-    fps: int = 20
-    """frames per second of the replay, in [1, 100]"""
-    scale: int = 2
-    """integer upscaling of the screen, in [1, 16]"""
-    epsilon: float = 0.0
-    """probability of a random action, in [0, 1] (0: greedy)"""
-    seed: int = 0
-    """seed of the env and the random actions, in [0, 4294967295]"""
+    max_steps: within(int, 1) = 1800
+    """agent steps to play in all (games are restarted until this is reached, or --games)"""
+    games: within(int, 1) = 1
+    """stop after this many finished games"""
+    render_every: within(int, 1) = 6
+    """keep one screen every this many agent steps"""
+    fps: within(int, 1, 100) = 20
+    """frames per second of the replay"""
+    scale: within(int, 1, 16) = 2
+    """integer upscaling of the screen"""
+    epsilon: within(float, 0, 1) = 0.0
+    """probability of a random action (0: greedy)"""
+    seed: within(int, 0, 2**32 - 1) = 0
+    """seed of the env and the random actions"""
     device: str = "cpu"
     """auto, cpu, cuda, cuda:N or mps"""
 

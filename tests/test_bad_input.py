@@ -9,12 +9,12 @@ Speed: a subprocess costs ~2 s of CPU, nearly all of it ``import torch``; on a b
 that is 3-4 s each. So every (file, case) pair is checked in this process, and a few cases run as
 a user would run them:
 
-- In-process, the flag matrix: generated from each file's own ``Args`` and ``dqn_core.run.RANGES``, so a
-  new numeric flag is covered (or the suite fails because it has no range): for each numeric field, values
-  just outside its range, and NaN for floats, through ``parse_args``. Then the cases that only fail together,
-  the device checks and the env ids: each file's ``__main__`` block run with ``runpy``, from an empty working
-  directory that must stay empty, with ``gymnasium.make`` made to fail so that a check that came too late
-  would show.
+- In-process, one table per file, generated from its own ``Args`` and the ranges beside its flags
+  (``dqn_core.run.within``), so a new numeric flag is covered (or the suite fails because it has no
+  range): for each numeric field, values just outside its range, and NaN for floats, through
+  ``parse_args``. Then the cases that only fail together, the device checks and the env ids: each
+  file's ``__main__`` block run with ``runpy``, from an empty working directory that must stay empty,
+  with ``gymnasium.make`` made to fail so that a check that came too late would show.
 - End to end, real subprocesses from the repository root (``E2E`` jobs): one flag case and one
   env-id case per family (classic, Atari), an unwritable ``--output-dir`` after the ALE has loaded a
   game, the checkpoint faults, and each script. Each must exit with code 2 and print exactly one
@@ -27,11 +27,12 @@ One tiny training run (a subprocess, shared by the module) makes the checkpoint 
 
 from __future__ import annotations
 
-import ast
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import importlib.util
+import io
 import random
 import subprocess
 import sys
@@ -47,7 +48,7 @@ import torch
 import dqn_core.run
 import tests.fake_envs  # noqa: F401  (registers MultiDiscreteToy-v0 for the in-process env checks)
 from dqn_core.errors import CheckpointError, UsageError
-from dqn_core.run import RANGES, flag, numeric_fields, parse_args
+from dqn_core.run import Range, flag, numeric_fields, parse_args, within
 from tests.helpers import ATARI, CLASSIC, ROOT, run, run_in_process
 
 ALIASES = {"algos/dqn_pokemon_red_pyboy.py"}  # runs dqn_pokemon_red.py itself (tests/test_pokemon.py)
@@ -70,20 +71,8 @@ def script_module(path: str) -> ModuleType:
     return module
 
 
-def field_docstrings(path: str) -> dict[str, str]:
-    """The docstring under each field of the ``Args`` class in a file's source (what tyro shows in --help)."""
-    tree = ast.parse((ROOT / path).read_text())
-    cls = next(node for node in tree.body if isinstance(node, ast.ClassDef) and node.name == "Args")
-    docs = {}
-    for field, doc in zip(cls.body, cls.body[1:], strict=False):
-        if isinstance(field, ast.AnnAssign) and isinstance(doc, ast.Expr) and isinstance(doc.value, ast.Constant):
-            docs[field.target.id] = " ".join(str(doc.value.value).split())
-    return docs
-
-
-def out_of_range(field: dataclasses.Field) -> list[str]:
-    """Values just outside a numeric field's stated range (RANGES), as they would be typed."""
-    valid, is_int = RANGES[field.name], field.type in (int, "int")
+def out_of_range(valid: Range, is_int: bool) -> list[str]:
+    """Values just outside a numeric flag's stated range, as they would be typed."""
     step = 1 if is_int else 0.5
     values = [valid.low if valid.above else valid.low - step]
     if valid.high is not None:
@@ -96,9 +85,6 @@ def out_of_range(field: dataclasses.Field) -> list[str]:
 def args_class(path: str) -> type:
     return script_module(path).Args
 
-
-NUMERIC_CASES = [(path, field.name, value) for path in SCRIPTS_WITH_ARGS for field in numeric_fields(args_class(path))
-                 if field.name in RANGES for value in out_of_range(field)]
 
 # case -> (extra args, texts the error line must contain): settings each in range but impossible together, and
 # the string flags
@@ -371,24 +357,49 @@ def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypat
 
 
 @pytest.mark.parametrize("path", SCRIPTS_WITH_ARGS)
-def test_every_numeric_flag_states_its_range(path: str):
-    docs = field_docstrings(path)
-    for field in numeric_fields(args_class(path)):
-        assert field.name in RANGES, f"{path}: {flag(field.name)} has no range in dqn_core.run.RANGES"
-        assert RANGES[field.name].text in docs[field.name], \
-            f"{path}: the docstring of {flag(field.name)} does not say {RANGES[field.name].text!r}"
-        assert getattr(args_class(path)(*REQUIRED.get(path, [])[1:]), field.name) in RANGES[field.name], \
-            f"{path}: the default of {flag(field.name)} is outside its own range"
-
-
-@pytest.mark.parametrize(("path", "name", "value"), NUMERIC_CASES)
-def test_every_numeric_flag_refuses_values_outside_its_range(monkeypatch: pytest.MonkeyPatch, path: str,
-                                                             name: str, value: str):
+def test_every_numeric_flag_has_a_range_and_refuses_values_outside_it(monkeypatch: pytest.MonkeyPatch, path: str):
+    """One table per file, from its own Args: each numeric flag's range (``within``) holds its default, --help
+    shows it, and each value just outside it is one line naming the flag and the range."""
+    cls = args_class(path)
     monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
-    monkeypatch.setattr(sys, "argv", [path, *REQUIRED.get(path, []), flag(name), value])
+    ranges = numeric_fields(cls)
+    assert ranges and all(valid is not None for valid in ranges.values()), f"{path}: flags without a range"
+    defaults = cls(*REQUIRED.get(path, [])[1:])
+    kinds = {f.name: type(getattr(defaults, f.name)) for f in dataclasses.fields(cls)}
+    monkeypatch.setattr(sys, "argv", [path, "--help"])
+    with pytest.raises(SystemExit), contextlib.redirect_stdout(io.StringIO()) as shown:
+        parse_args(cls)
+    help_text = " ".join(shown.getvalue().replace("│", " ").split())
+    failures = []
+    for name, valid in ranges.items():
+        if getattr(defaults, name) not in valid:
+            failures.append(f"the default of {flag(name)} is outside its own range {valid.text}")
+        if f"{flag(name)} " not in help_text or f"({valid.text}, default:" not in help_text:
+            failures.append(f"--help does not show {flag(name)} with {valid.text}")
+        for value in out_of_range(valid, kinds[name] is int):
+            monkeypatch.setattr(sys, "argv", [path, *REQUIRED.get(path, []), flag(name), value])
+            try:
+                parse_args(cls)
+                failures.append(f"{flag(name)} {value} was accepted")
+            except UsageError as refused:
+                if one_line(refused) != f"{flag(name)} must be {valid.text}, got {value}":
+                    failures.append(f"{flag(name)} {value}: {refused}")
+    assert not failures, f"{path}: " + "; ".join(failures)
+
+
+def test_a_numeric_flag_without_a_range_is_one_line_naming_the_file_and_the_flag(monkeypatch: pytest.MonkeyPatch):
+    @dataclasses.dataclass
+    class Args:
+        seed: within(int, 0) = 1
+        """seed"""
+        frames: int = 4
+        """a new flag whose range was forgotten"""
+
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)
+    monkeypatch.setattr(sys, "argv", ["algos/new_file.py"])
     with pytest.raises(UsageError) as refused:
-        parse_args(args_class(path))
-    assert one_line(refused.value) == f"{flag(name)} must be {RANGES[name].text}, got {value}"
+        parse_args(Args)
+    assert one_line(refused.value).startswith("tests/test_bad_input.py: --frames has no stated range; annotate it")
 
 
 @pytest.mark.parametrize(("algo", "case"), FLAG_PAIRS)
@@ -550,12 +561,14 @@ def test_plot_curves_return_range_must_be_ordered(main, shared: dict, tmp_path: 
 
 # -- end to end: the background subprocesses (last: they have run meanwhile) ----------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", list(E2E_FLAGS))
 def test_e2e_bad_flag(background: Background, job: str):
     assert_mentions(error_line(background.result(job)), *E2E_FLAGS[job][2])
     assert_empty_or_absent(background.folder(job) / "out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", [f"{algo}-{case}" for algo, case in E2E_ENVS])
 def test_e2e_bad_env_id(background: Background, job: str):
     algo, case = next((a, c) for a, c in E2E_ENVS if job == f"{a}-{c}")
@@ -563,12 +576,14 @@ def test_e2e_bad_env_id(background: Background, job: str):
     assert_empty_or_absent(background.folder(job) / "out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", [f"unwritable-{E2E_UNWRITABLE}"])
 def test_e2e_unwritable_output_dir(background: Background, job: str):
     line = error_line(background.result(job))  # one line: the ALE banner of the game it loaded is silenced
     assert_mentions(line, str(background.folder(job) / "a-file" / "sub"), "--output-dir")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["resume-random-bytes"])
 def test_e2e_resume_unreadable_file(background: Background, job: str):
     line = error_line(background.result(job))
@@ -577,6 +592,7 @@ def test_e2e_resume_unreadable_file(background: Background, job: str):
     assert_empty_or_absent(background.folder(job) / "out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["resume-other-env"])
 def test_e2e_failed_resume_touches_no_file(background: Background, shared: dict, job: str):
     assert_mentions(error_line(background.result(job)), "Acrobot-v1")
@@ -584,6 +600,7 @@ def test_e2e_failed_resume_touches_no_file(background: Background, shared: dict,
     assert sorted(p.name for p in shared["out"].iterdir()) == ["r"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["render-missing-model"])
 def test_e2e_render_missing_model(background: Background, job: str):
     folder = background.folder(job)
@@ -591,12 +608,14 @@ def test_e2e_render_missing_model(background: Background, job: str):
     assert not (folder / "a.gif").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["plot-no-run-folders"])
 def test_e2e_plot_curves_no_run_folders(background: Background, job: str):
     error_line(background.result(job))
     assert not (background.folder(job) / "c.png").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["list-envs-no-match"])
 def test_e2e_list_envs_no_match(background: Background, job: str):
     result = background.result(job)
@@ -605,6 +624,7 @@ def test_e2e_list_envs_no_match(background: Background, job: str):
     assert lines == ["# 0 ids; pass one to algos/dqn_atari.py --env-id"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["list-envs-unknown-family"])
 def test_e2e_list_envs_unknown_family(background: Background, job: str):
     result = background.result(job)  # tyro refuses the value (in its own boxed message, not one line)
