@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,3 +58,15 @@ def load_benchmark(name: str, monkeypatch):
     monkeypatch.setattr(sys, "path", list(sys.path))  # it puts benchmarks/ (and scripts/) on the path
     spec.loader.exec_module(bench)
     return bench
+
+
+# module -> the extra of pyproject.toml that installs it
+EXTRAS = {"vizdoom": "vizdoom", "crafter": "crafter", "pyboy": "pyboy", "minigrid": "minigrid", "ray": "sweep",
+          "Box2D": "box2d", "matplotlib": "plot", "zstandard": "compress", "pygame": "render"}
+
+
+def needs(*modules: str) -> pytest.MarkDecorator:
+    """Skip unless each module is installed, naming the extra that installs it (the core tier runs without any)."""
+    absent = [m for m in modules if importlib.util.find_spec(m) is None]
+    reason = ", ".join(f'{m} is not installed (pip install -e ".[{EXTRAS[m]}]")' for m in absent)
+    return pytest.mark.skipif(bool(absent), reason=reason)

@@ -163,6 +163,7 @@ def lockstep(ours: gym.Env, reference: gym.Env, steps: int, seed: int) -> dict[s
     return seen
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame_limit", [108_000, 401, 402, 403, 404])
 def test_max_and_skip_matches_the_naive_frame_by_frame_version(frame_limit):
     # Small frame limits truncate the game at each position inside a 4-frame step.
@@ -233,6 +234,7 @@ def test_max_and_skip_calls_the_emulator_only_where_nothing_would_be_bypassed():
     assert recorder.actions == [2] * 4 + [3] * 4 + [0] * 4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame_limit", [108_000, 401, 402, 403, 404])
 def test_max_and_skip_public_step_equals_the_direct_one(frame_limit, monkeypatch):
     """The fallback for an ale-py without the private attributes the direct path reads."""
@@ -533,6 +535,7 @@ def reference_atari_env(env_id: str, frame_limit: int) -> gym.Env:
     return FrameStack(ClipRewardEnv(WarpFrame(env)), k=4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame_limit", [108_000, 503])
 def test_make_atari_env_matches_the_naive_pipeline(frame_limit, monkeypatch):
     real_make = gym.make

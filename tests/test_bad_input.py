@@ -49,7 +49,7 @@ import dqn_core.run
 import tests.fake_envs  # noqa: F401  (registers MultiDiscreteToy-v0 for the in-process env checks)
 from dqn_core.errors import CheckpointError, UsageError
 from dqn_core.run import Range, flag, numeric_fields, parse_args, within
-from tests.helpers import ATARI, CLASSIC, ROOT, run, run_in_process
+from tests.helpers import ATARI, CLASSIC, ROOT, needs, run, run_in_process
 
 ALIASES = {"algos/dqn_pokemon_red_pyboy.py"}  # runs dqn_pokemon_red.py itself (tests/test_pokemon.py)
 SCRIPTS_WITH_ARGS = sorted({f"algos/{p.name}" for p in (ROOT / "algos").glob("*.py")} - ALIASES | {"scripts/render.py"})
@@ -541,6 +541,7 @@ def test_render_model_on_other_env(main, shared: dict, tmp_path: Path):
     assert not (tmp_path / "a.gif").exists()
 
 
+@needs("matplotlib")
 def test_plot_curves_output_in_missing_folder(main, shared: dict, tmp_path: Path):
     main("scripts/plot_curves.py", str(shared["run_dir"]), "--output", str(tmp_path / "missing" / "c.png"))
     assert (tmp_path / "missing" / "c.png").is_file()

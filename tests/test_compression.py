@@ -108,6 +108,7 @@ def test_a_buffer_state_from_before_compression_still_loads():
     assert (copy.cursor, copy.size, copy.high_water) == (buffer.cursor, buffer.size, buffer.high_water)
 
 
+@pytest.mark.slow
 def test_loading_a_packed_buffer_holds_no_second_copy(tmp_path: Path):
     """Chunks are memory-mapped and decompressed one at a time into the live ring."""
     def anonymous_bytes() -> int:

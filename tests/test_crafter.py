@@ -19,7 +19,9 @@ from dqn_core.envs.crafter import (
     summarize,
     training_summary,
 )
-from tests.helpers import ATARI_TINY, load_benchmark, run, run_in_process
+from tests.helpers import ATARI_TINY, load_benchmark, needs, run, run_in_process
+
+pytestmark = [pytest.mark.slow, needs("crafter")]
 
 
 def test_shapes_gray_and_color():

@@ -18,7 +18,7 @@ from dqn_core.envs.common import EpisodeStats, did_you_mean, gym_make, start_new
 from dqn_core.envs.crafter import make_crafter_env
 from dqn_core.envs.vizdoom import make_vizdoom_env
 from dqn_core.errors import UsageError
-from tests.helpers import ROOT
+from tests.helpers import ROOT, needs
 
 BUILDERS = {  # every env the library builds
     "atari-v4": lambda: make_atari_env("PongNoFrameskip-v4"),
@@ -33,6 +33,9 @@ BUILDERS = {  # every env the library builds
     "crafter": lambda: make_crafter_env(0, length=50),
     "crafter-color": lambda: make_crafter_env(0, color=True, frame_stack=2, length=50),
 }
+MARKS = {"classic": needs("pygame"), "one-hot": needs("pygame"), "vizdoom": needs("vizdoom"),  # check_env renders
+         "crafter": [pytest.mark.slow, needs("crafter")],
+         "crafter-color": [pytest.mark.slow, needs("crafter")]}
 
 
 @pytest.fixture(autouse=True)
@@ -46,7 +49,7 @@ def layers(env: gym.Env) -> list[type]:
     return [type(layer) for layer in wrapper_chain(env)]
 
 
-@pytest.mark.parametrize("name", list(BUILDERS))
+@pytest.mark.parametrize("name", [pytest.param(name, marks=MARKS.get(name, ())) for name in BUILDERS])
 def test_gymnasium_check_env_passes(name):
     env = BUILDERS[name]()
     with warnings.catch_warnings(record=True) as caught:
@@ -58,7 +61,7 @@ def test_gymnasium_check_env_passes(name):
         assert "different from the unwrapped version" in text or "infinity" in text, text
 
 
-@pytest.mark.parametrize("name", list(BUILDERS))
+@pytest.mark.parametrize("name", [pytest.param(name, marks=MARKS.get(name, ())) for name in BUILDERS])
 def test_spec_rebuilds_the_same_chain_and_vector_envs(name):
     env = BUILDERS[name]()
     again = gym.make(env.spec)

@@ -8,7 +8,7 @@ import pytest
 
 from dqn_core.envs.classic import OneHot, make_classic_env
 from dqn_core.envs.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
-from tests.helpers import run_in_process
+from tests.helpers import needs, run_in_process
 
 SMALL = "S.#\n..G"
 TRAPPED = "S.T\n...\n..G"
@@ -98,6 +98,7 @@ def test_check_task_verdicts(capsys, env_id, lines):
         assert line in out, out
 
 
+@needs("matplotlib")
 def test_q_values_plot_and_csv(tmp_path, capsys):
     run_in_process("algos/dqn_cartpole.py", "--total-timesteps", "600", "--learning-starts", "200",
                    "--batch-size", "32", "--eval-freq", "0", "--eval-episodes", "1", "--output-dir", str(tmp_path),
@@ -111,11 +112,12 @@ def test_q_values_plot_and_csv(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("script", "env_id"), [
-    ("algos/dqn_cartpole.py", "LunarLander-v3"),  # Box2D, from the dev extra
+    pytest.param("algos/dqn_cartpole.py", "LunarLander-v3", marks=needs("Box2D")),  # Box2D, from the dev extra
     ("algos/double_dqn_cartpole.py", "MountainCar-v0"),
     ("algos/dueling_dqn_cartpole.py", "dqn/FrozenLakeNotSlippery-v1"),  # one-hot, unchanged file
     ("algos/dqn_atari.py", "dqn/GridWorldImage-v0"),  # the CNN and the frame buffer on a non-Atari image env
 ])
+@pytest.mark.slow
 def test_ladder_tasks_train_with_the_existing_files(tmp_path, capsys, script, env_id):
     run_in_process(script, "--env-id", env_id, "--total-timesteps", "400", "--learning-starts", "100",
                    "--batch-size", "32", "--buffer-size", "400", "--eval-freq", "200", "--eval-episodes", "1",

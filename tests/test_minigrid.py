@@ -16,7 +16,9 @@ from dqn_core.envs.minigrid import make_minigrid_env
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy, evaluate
 from dqn_core.networks import RecurrentQNetwork
-from tests.helpers import run_in_process
+from tests.helpers import needs, run_in_process
+
+pytestmark = [pytest.mark.slow, needs("minigrid")]
 
 ENV = "MiniGrid-MemoryS7-v0"
 

@@ -30,6 +30,8 @@ from dqn_core.networks import NatureCNN, QNetwork
 from dqn_core.replay.buffers import ReplayBuffer
 from tests.helpers import ATARI, CLASSIC, ROOT, TINY, run, run_in_process
 
+pytestmark = pytest.mark.slow
+
 CARTPOLE = ["--total-timesteps", "2000", "--learning-starts", "500", "--buffer-size", "1000", "--batch-size", "32",
             "--train-frequency", "2", "--target-network-frequency", "100", "--eval-freq", "1000",
             "--eval-episodes", "2", "--checkpoint-freq", "1000", "--torch-deterministic", "--device", "cpu"]

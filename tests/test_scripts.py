@@ -12,6 +12,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from dqn_core.checkpoint import load_checkpoint
 from tests.helpers import ATARI_TINY, TINY, run, run_in_process
 
+pytestmark = pytest.mark.slow
+
 ALGOS = TINY
 
 

@@ -268,6 +268,7 @@ def train_on_the_cue_maze(memory: bool, steps: int = 2000, seed: int = 0) -> flo
     return wins / 200
 
 
+@pytest.mark.slow
 def test_the_recurrent_update_learns_to_remember_a_cue():
     """The same network and update with its memory on solves the maze; with the state reset every step it cannot
     do better than a guess at the decision point."""

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT, run
+from tests.helpers import ROOT, needs, run
+
+pytestmark = [pytest.mark.slow, needs("ray")]
 
 TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--buffer-size", "500", "--batch-size", "32",
         "--eval-freq", "300", "--eval-episodes", "2", "--checkpoint-freq", "300"]

@@ -399,6 +399,7 @@ def _cue_batch(g: torch.Generator, size: int) -> tuple[torch.Tensor, ...]:
     return obs, actions, rewards, discounts, next_obs
 
 
+@pytest.mark.slow
 def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
     """The distributional update as rainbow_atari.py composes it (double action choice, the target network's
     distribution projected, the cross-entropy) learns each state's distribution, not only its mean: the
@@ -442,6 +443,7 @@ def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
     assert q[2:].mean(1).tolist() == pytest.approx([0.25, 0.0], abs=0.1)
 
 
+@pytest.mark.slow
 def test_rainbow_head_lr_scale_gives_the_fully_connected_head_its_own_rate(tmp_path):
     run_in_process("algos/rainbow_atari.py", *ATARI_TINY, "--head-lr-scale", "0.25", "--output-dir", str(tmp_path),
                    "--run-name", "r")

@@ -11,7 +11,9 @@ from dqn_core.checkpoint import load_checkpoint
 from dqn_core.envs.common import wrapper_chain
 from dqn_core.envs.vizdoom import ButtonActions, DoomScreen, list_vizdoom_env_ids, make_vizdoom_env
 from dqn_core.errors import UsageError
-from tests.helpers import ATARI_TINY, run, run_in_process
+from tests.helpers import ATARI_TINY, needs, run, run_in_process
+
+pytestmark = [pytest.mark.slow, needs("vizdoom")]
 
 
 def play(env, actions, seed=0, limit=2000):
