@@ -109,8 +109,6 @@ class Args:
 
 
 if __name__ == "__main__":
-    # Adam's state decays into denormal floats, ~14x slower on x86; set this before torch starts threads
-    torch.set_flush_denormal(True)
     args = parse_args(Args)
     device = pick_device(args.device, bf16=args.bf16)
     seed_everything(args.seed, args.torch_deterministic)
@@ -135,14 +133,8 @@ if __name__ == "__main__":
     saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
              "rng": rng, "env": env, "buffer": rb}
     run = Experiment(args, ALGO, saved, eval_env, device)
-    start_step = run.start()  # 0, or the step of --resume with every entry of `saved` restored
-    if run.env_restored:  # resumed with the buffer: go on with the game in progress
-        obs = run.obs
-    else:
-        obs, _ = env.reset(seed=args.seed + start_step)
-    learning_starts = args.learning_starts
-    if run.resumed and not run.buffer_restored:  # the checkpoint holds no buffer: refill it first
-        learning_starts = start_step + min(args.learning_starts, args.buffer_size)
+    # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
+    start_step, obs, learning_starts = run.begin()
     batch = torch.arange(args.batch_size, device=device)
 
     for global_step in range(start_step, args.total_timesteps):

@@ -3,8 +3,7 @@
     saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
              "rng": rng, "env": env, "buffer": rb}   # what a checkpoint holds, named in the file
     run = Experiment(args, ALGO, saved, eval_env, device)
-    start_step = run.start()                        # 0, or --resume's step with every part restored
-    obs = run.obs if run.env_restored else env.reset(seed=args.seed + start_step)[0]
+    start_step, obs, learning_starts = run.begin()  # --resume's step (or 0), the first obs, when learning starts
     for global_step in range(start_step, args.total_timesteps):
         ...                                         # act, step, store, train, sync target
         run.log_episode(global_step, info)          # full-game returns from info["episode"]
@@ -19,7 +18,9 @@ variant adds: a schedule, a priority tree), a ``numpy.random.Generator``, or a g
 saved as the model; ``"buffer"`` is written only with ``--save-buffer``; ``"env"`` is restored only
 together with the buffer, when its family can be captured at all (Atari, classic control): a
 resume without a saved buffer starts a new episode (the frame buffer needs episode starts), and
-``run.env_restored`` tells the loop which. A restored buffer whose env could not be restored gets
+``run.env_restored`` tells the loop which; ``begin()`` hands the loop that episode's observation,
+and a resume without a buffer learns only once ``min(learning_starts, buffer_size)`` new
+transitions are in. A restored buffer whose env could not be restored gets
 ``end_episode()``. Besides its parts, a checkpoint holds the step, the args, the network config,
 the global random states (python, numpy, torch on the CPU and on the training device only), and
 the run's bookkeeping (episode count, eval history, best eval mean, the loop's current obs).
@@ -30,7 +31,7 @@ Guarantees:
   seed, the same games each time), greedy unless ``eval_epsilon`` > 0. Each result is appended to
   ``<run>/eval.csv`` (step, mean_return, std_return, mean_length, episodes), to TensorBoard, and
   printed as a table row. When the mean improves, ``<run>/best_model/best_model.pt`` is rewritten.
-- Episode extras (numbers an env adds to ``info["episode"]``, see ``dqn_core.envs.EpisodeStats``):
+- Episode extras (numbers an env adds to ``info["episode"]``, see ``dqn_core.envs.common.EpisodeStats``):
   each training episode's go to TensorBoard as ``episode/<key>`` and into running sums
   (``training_extras()`` averages them over every training episode, across resumes); each
   evaluation's means go to TensorBoard as ``eval/<key>`` and to ``<run>/eval_extras.csv``, with
@@ -252,6 +253,18 @@ class Experiment:
         self.log = RunLogger(self.run_dir, self.args.total_timesteps)
         self.started = (0, time.time())
         return 0
+
+    def begin(self) -> tuple[int, Any, int]:
+        """``start``, then what the loop needs to begin: the first step (0, or the step of ``--resume``), the first
+        observation (the episode in progress when the env was restored with the buffer, else a new episode seeded
+        with ``args.seed + step``) and the step learning starts at (a resumed run whose checkpoint held no buffer
+        first refills ``min(learning_starts, buffer_size)`` transitions)."""
+        step = self.start()
+        obs = self.obs if self.env_restored else self.parts["env"].reset(seed=self.args.seed + step)[0]
+        learning_starts = self.args.learning_starts
+        if self.resumed and not self.buffer_restored:
+            learning_starts = step + min(self.args.learning_starts, self.args.buffer_size)
+        return step, obs, learning_starts
 
     def _check_run_folder(self, path: str, step: int) -> None:
         """The resumed run must not overwrite what its run folder holds after ``step`` (see the docstring)."""

@@ -198,9 +198,10 @@ def install_one_line_errors() -> None:
 
 
 def parse_args(cls: type[T]) -> T:
-    import tyro
-
     install_one_line_errors()
+    # Adam's state decays into denormal floats, ~14x slower on x86 CPUs (experiments/README.md, E1): flush them to
+    # zero, first thing, before torch starts the worker threads a later setting would not reach
+    torch.set_flush_denormal(True)
     args = tyro.cli(cls, default=_resume_defaults(cls, sys.argv[1:]))
     check_args(args)
     return args

@@ -339,16 +339,16 @@ def no_envs(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize("algo", CLASSIC + ATARI)
 def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypatch: pytest.MonkeyPatch,
                                                                no_envs: None, algo: str):
-    """What the in-process checks rely on, checked by behaviour: the loop is guarded by ``__main__``, and the
-    denormal flush comes before the flags are parsed (set after torch has started its worker threads, it does
-    not reach them, and Adam's step stays ~14x slower: experiments/denormals.py)."""
+    """What the in-process checks rely on, checked by behaviour: the loop is guarded by ``__main__``, and its first
+    call, ``parse_args``, flushes denormals before it parses the flags (set after torch has started its worker
+    threads, the flush does not reach them, and Adam's step stays ~14x slower: experiments/README.md, E1)."""
     calls = []
     monkeypatch.setattr(torch, "set_flush_denormal", lambda on: calls.append(("flush", on)))
 
-    def parse(cls):
+    def parse(cls, **kwargs):
         calls.append(("parse", cls.__name__))
         raise UsageError("stop here")
-    monkeypatch.setattr(dqn_core.run, "parse_args", parse)
+    monkeypatch.setattr(dqn_core.run.tyro, "cli", parse)
     script_module(f"algos/{algo}.py")  # importing runs nothing
     assert calls == []
     with pytest.raises(UsageError, match="stop here"):
