@@ -56,21 +56,13 @@ def without_buffer(path: Path, out: Path) -> Path:
 
 # -- every training file resumes both ways ------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def base_runs(tmp_path_factory):
-    """Each training file once, uninterrupted, with the buffer in its checkpoints."""
-    out = tmp_path_factory.mktemp("base")
-    for algo in CLASSIC + ATARI:
-        run_in_process(f"algos/{algo}.py", *TINY[algo], "--save-buffer", "--torch-deterministic", "--device", "cpu",
-                       "--output-dir", str(out), "--run-name", algo)
-    return out
-
-
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
 @pytest.mark.parametrize("algo", CLASSIC + ATARI)
-def test_every_file_resumes_with_and_without_a_saved_buffer(base_runs, tmp_path, capsys, algo, with_buffer):
+def test_every_file_resumes_with_and_without_a_saved_buffer(tiny_runs, tmp_path, capsys, algo, with_buffer):
+    """Each file's tiny run (``tiny_runs``, uninterrupted, with the buffer in its checkpoints) resumed halfway."""
+    base = tiny_runs.run_dir(algo)
     half = {**{a: 300 for a in CLASSIC}, **{a: 120 for a in ATARI}}[algo]
-    checkpoint = base_runs / algo / "checkpoints" / f"{algo}_{half}_steps.pt"
+    checkpoint = base / "checkpoints" / f"{algo}_{half}_steps.pt"
     if not with_buffer:
         checkpoint = without_buffer(checkpoint, tmp_path / "no_buffer.pt")
     capsys.readouterr()
@@ -79,8 +71,8 @@ def test_every_file_resumes_with_and_without_a_saved_buffer(base_runs, tmp_path,
     resumed = weights(tmp_path / "r" / "final_model.pt")
     if with_buffer:  # exact: the same weights and evaluations as the run that was never interrupted
         assert f"at step {half}: replay buffer restored" in out and "env restored mid-episode" in out
-        assert same_weights(resumed, weights(base_runs / algo / "final_model.pt"))
-        assert (tmp_path / "r" / "eval.csv").read_text() == (base_runs / algo / "eval.csv").read_text()
+        assert same_weights(resumed, weights(base / "final_model.pt"))
+        assert (tmp_path / "r" / "eval.csv").read_text() == (base / "eval.csv").read_text()
     else:  # a new episode, the buffer refilled, then training again
         assert f"at step {half}: the checkpoint holds no replay buffer" in out
         assert not same_weights(resumed, weights(checkpoint))
@@ -190,9 +182,9 @@ def test_a_checkpoint_whose_optimizer_has_other_parameter_groups_is_refused_in_o
 
 # -- run folders ----------------------------------------------------------------------------------------------------
 
-def test_resume_never_overwrites_later_training(base_runs, tmp_path, capsys):
+def test_resume_never_overwrites_later_training(tiny_runs, tmp_path, capsys):
     """An earlier checkpoint branches off only into a new folder; the latest one continues its own run."""
-    source = base_runs / "dqn_cartpole"
+    source = tiny_runs.run_dir("dqn_cartpole")
     out = tmp_path / "runs"
     shutil.copytree(source, out / "r")  # a run folder that has moved since it was written
     first = out / "r" / "checkpoints" / "dqn_cartpole_300_steps.pt"

@@ -10,29 +10,18 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dqn_core.checkpoint import load_checkpoint
-from tests.helpers import ATARI_TINY, TINY, run, run_in_process
+from tests.helpers import ATARI_TINY, TINY, needs, run, run_in_process
 
 pytestmark = pytest.mark.slow
 
-ALGOS = TINY
+EXTRA = {"dqn_vizdoom": needs("vizdoom"), "dqn_crafter": needs("crafter")}
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """Runs each training file once; the tests below inspect what it left behind."""
-    out = tmp_path_factory.mktemp("runs")
-    done = {}
-    for algo, tiny in ALGOS.items():
-        done[algo] = run(f"algos/{algo}.py", *tiny, "--output-dir", str(out), "--run-name", algo)
-    return out, done
-
-
-@pytest.mark.parametrize("algo", list(ALGOS))
-def test_training_file_runs_and_writes_the_run_layout(runs, algo):
-    out, done = runs
-    result = done[algo]
-    assert result.returncode == 0, result.stderr[-2000:]
-    run_dir = out / algo
+@pytest.mark.parametrize("algo", [pytest.param(algo, marks=EXTRA.get(algo, ())) for algo in TINY])
+def test_training_file_runs_and_writes_the_run_layout(tiny_runs, algo):
+    """Each file's tiny run (shared with tests/test_resume.py) leaves the usual run layout behind."""
+    result = tiny_runs.result(algo)
+    run_dir = tiny_runs.run_dir(algo)
     half, total = (300, 600) if "cartpole" in algo else (120, 240)
     for path in ("config.json", "eval.csv", "final_model.pt", "best_model/best_model.pt",
                  f"checkpoints/{algo}_{half}_steps.pt", f"checkpoints/{algo}_{total}_steps.pt"):
@@ -66,8 +55,8 @@ def test_atari_logs_full_game_returns(tmp_path):
     assert all(r >= 0 and r == int(r) for r in returns)  # raw Breakout scores: whole bricks, never clipped to -1
 
 
-def test_render_writes_a_gif_of_the_rgb_screen(runs, tmp_path):
-    out, _ = runs
+def test_render_writes_a_gif_of_the_rgb_screen(tiny_runs, tmp_path):
+    out = tiny_runs.run_dir("dqn_atari").parent
     gif = tmp_path / "pong.gif"
     result = run("scripts/render.py", "--model", str(out / "dqn_atari" / "final_model.pt"), "--output", str(gif),
                  "--max-steps", "60", "--render-every", "6", "--fps", "20", "--scale", "2")
@@ -78,8 +67,9 @@ def test_render_writes_a_gif_of_the_rgb_screen(runs, tmp_path):
     assert "wrote 10 frames" in result.stdout
 
 
-def test_plot_curves(runs, tmp_path):
-    out, _ = runs
+def test_plot_curves(tiny_runs, tmp_path):
+    out = tiny_runs.run_dir("dqn_cartpole").parent
+    tiny_runs.run_dir("double_dqn_cartpole")
     png = tmp_path / "curves.png"
     result = run("scripts/plot_curves.py", str(out / "dqn_cartpole"), str(out / "double_dqn_cartpole"),
                  "--output", str(png), "--return-range", "0", "500")
