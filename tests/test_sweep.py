@@ -105,13 +105,24 @@ def ray_head():
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_a_sweep_runs_on_a_cluster_head_given_by_address(tmp_path, ray_head):
-    address, env = ray_head
+def token_authentication() -> bool:
+    import ray._raylet
+
+    return hasattr(ray._raylet, "AuthenticationTokenLoader")
+
+
+def refuses_without_a_token(address: str, tmp_path: Path) -> None:
     no_token = run("scripts/sweep.py", "algos/dqn_cartpole.py", *TINY, "--address", address, "--output-dir",
                    str(tmp_path), "--name", "t", timeout=120,
                    env={"RAY_AUTH_TOKEN": "", "HOME": str(tmp_path)})  # no token anywhere, ~/.ray's included
     assert no_token.returncode == 2 and no_token.stderr.count("\n") == 1, no_token.stderr[-2000:]
     assert "has no token" in no_token.stderr and not (tmp_path / "t").exists()
+
+
+def test_a_sweep_runs_on_a_cluster_head_given_by_address(tmp_path, ray_head):
+    address, env = ray_head
+    if token_authentication():  # Ray 2.5x's default; an older Ray joins a cluster without a token
+        refuses_without_a_token(address, tmp_path)
     done = run("scripts/sweep.py", "algos/dqn_cartpole.py", "--seed", "1", "2", *TINY, "--address", address,
                "--output-dir", str(tmp_path), "--name", "c", timeout=300, env=env)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
