@@ -3,13 +3,21 @@ the Q-value plot."""
 
 from __future__ import annotations
 
+import gymnasium as gym
+import imageio.v2 as imageio
 import numpy as np
 import pytest
+import torch
+from gymnasium import spaces
 
-from dqn_core.envs.classic import OneHot, make_classic_env
+import tests.fake_envs  # noqa: F401  (registers the CompositeToy ids)
+from dqn_core.checkpoint import load_checkpoint, save_checkpoint
+from dqn_core.envs.classic import check_vector_obs, make_classic_env
 from dqn_core.envs.gridworld import DEFAULT_GRID, GridWorld, greedy_path, parse, value_iteration
+from dqn_core.errors import UsageError
 from tests.helpers import needs, run_in_process
 
+COMPOSITE = "tests.fake_envs:CompositeToy"
 SMALL = "S.#\n..G"
 TRAPPED = "S.T\n...\n..G"
 
@@ -73,14 +81,63 @@ def test_q_learning_finds_the_optimal_path(tmp_path, capsys):
 
 def test_discrete_observations_are_one_hot():
     env = make_classic_env("FrozenLake-v1")
-    assert isinstance(env.env, OneHot) and env.observation_space.shape == (16,)
+    assert env.observation_space.shape == (16,) and env.observation_space.dtype == np.float32
     obs, _ = env.reset(seed=0)
     assert obs.dtype == np.float32 and obs.sum() == 1.0 and obs[0] == 1.0
     grid = make_classic_env("dqn/GridWorld-v0")
     assert grid.observation_space.shape == (56,)
     assert make_classic_env("dqn/FrozenLakeNotSlippery-v1").unwrapped.spec.kwargs["is_slippery"] is False
-    with pytest.raises(TypeError, match="Discrete"):
-        OneHot(make_classic_env("CartPole-v1"))
+
+
+@pytest.mark.parametrize("env_id", [f"{COMPOSITE}Dict-v0", f"{COMPOSITE}Tuple-v0", "FrozenLake-v1", "CartPole-v1"])
+def test_every_observation_is_gymnasiums_own_flattening_value_for_value(env_id):
+    env = make_classic_env(env_id, seed=0)
+    raw = env.unwrapped.observation_space
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):
+        inner = env.unwrapped._obs() if hasattr(env.unwrapped, "_obs") else None
+        if inner is not None:  # the base env's own observation, flattened by gymnasium, is what the MLP sees
+            np.testing.assert_array_equal(obs, spaces.flatten(raw, inner).astype(np.float32))
+        assert obs.dtype == np.float32 and obs.shape == (spaces.flatdim(raw),) and env.observation_space.contains(obs)
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+
+@pytest.mark.parametrize("space", [spaces.Text(5), spaces.Sequence(spaces.Discrete(2)),
+                                   spaces.Graph(spaces.Box(0, 1, (2,)), None)], ids=["text", "sequence", "graph"])
+def test_an_observation_gymnasium_cannot_flatten_is_one_line_naming_it(space):
+    env = gym.make("CartPole-v1")
+    env.observation_space = space
+    with pytest.raises(UsageError) as refused:
+        check_vector_obs(env, "X-v0")
+    line = str(refused.value)
+    assert "\n" not in line and line.startswith("the MLP Q-network needs an observation gymnasium can flatten")
+    assert line.endswith(f"X-v0 has {space}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["Dict", "Tuple"])
+def test_a_composite_observation_trains_resumes_both_ways_and_renders(tmp_path, kind):
+    env_id = f"{COMPOSITE}{kind}-v0"
+    tiny = ["--total-timesteps", "600", "--learning-starts", "100", "--buffer-size", "500", "--batch-size", "32",
+            "--eval-freq", "300", "--eval-episodes", "2", "--checkpoint-freq", "300", "--torch-deterministic"]
+    run_in_process("algos/dqn_cartpole.py", "--env-id", env_id, *tiny, "--save-buffer",
+                   "--output-dir", str(tmp_path), "--run-name", "a")
+    half = tmp_path / "a" / "checkpoints" / "dqn_cartpole_300_steps.pt"
+    run_in_process("algos/dqn_cartpole.py", "--resume", str(half), "--run-name", "b")
+    final = load_checkpoint(tmp_path / "a" / "final_model.pt")["q_network"]
+    resumed = load_checkpoint(tmp_path / "b" / "final_model.pt")["q_network"]
+    assert all(torch.equal(final[k], resumed[k]) for k in final)  # with the buffer: exactly the same run
+    saved = load_checkpoint(half)
+    saved["parts"]["buffer"] = None
+    save_checkpoint(tmp_path / "no_buffer.pt", saved)
+    run_in_process("algos/dqn_cartpole.py", "--resume", str(tmp_path / "no_buffer.pt"), "--run-name", "c")
+    assert (tmp_path / "c" / "final_model.pt").is_file()
+    gif = tmp_path / "toy.gif"
+    run_in_process("scripts/render.py", "--model", str(tmp_path / "a" / "final_model.pt"), "--output", str(gif),
+                   "--max-steps", "10", "--scale", "1")
+    assert imageio.mimread(gif)[0].shape[:2] == (8, 40)  # the env's own RGB strip
 
 
 @pytest.mark.parametrize(("env_id", "lines"), [

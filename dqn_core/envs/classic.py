@@ -1,10 +1,12 @@
 """The task ladder's vector tasks: gymnasium's classic control and toy text, Box2D, and our GridWorld.
 
-- ``OneHot(env)``: a ``Discrete(n)`` observation (FrozenLake's cell, GridWorld's index) becomes a
-  float32 one-hot vector of length n, ``Box(0, 1, (n,))``.
-- ``check_vector_obs(env, env_id)``: ``UsageError`` unless the observation is a flat ``Box`` vector.
-- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + ``OneHot`` for a
-  discrete observation + those checks + ``EpisodeStats``, for the MLP files. ``seed`` seeds the
+- ``check_vector_obs(env, env_id)``: ``UsageError`` unless ``gymnasium.spaces.flatten`` makes a
+  vector of the observation (``flattenable``): images go to the pixel files, Text, Graph and
+  Sequence spaces are refused in one line naming the space.
+- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + those checks +
+  gymnasium's ``FlattenObservation`` (one-hot for discrete parts: FrozenLake's cell, GridWorld's
+  index, any Tuple or Dict of parts) and ``DtypeObservation`` to float32 for an observation that is
+  not already a flat Box + ``EpisodeStats``, for the MLP files. ``seed`` seeds the
   action and observation spaces; pass it to the first ``env.reset(seed=...)`` too. Our own ids
   (``dqn/GridWorld-v0`` and the others of ``dqn_core.envs.gridworld``) are registered on import.
 - ``FAMILY``: what the harness needs: this family plays every vector model whose env no other
@@ -14,12 +16,13 @@
 from __future__ import annotations
 
 import re
+import warnings
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import RecordConstructorArgs
+from gymnasium.wrappers import DtypeObservation, FlattenObservation
 
 from dqn_core.envs import Family, gridworld
 from dqn_core.envs.common import EpisodeStats, check_discrete, gym_make, seed_spaces
@@ -28,29 +31,26 @@ from dqn_core.errors import UsageError
 gridworld.register()
 
 
-class OneHot(gym.ObservationWrapper, RecordConstructorArgs):
-    """A Discrete(n) observation as a float32 one-hot vector of length n."""
+FLAT_PARTS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
 
-    def __init__(self, env: gym.Env) -> None:
-        RecordConstructorArgs.__init__(self)
-        gym.ObservationWrapper.__init__(self, env)
-        if not isinstance(env.observation_space, spaces.Discrete):
-            raise TypeError(f"OneHot needs a Discrete observation space, got {env.observation_space}")
-        self.n, self.first = int(env.observation_space.n), int(env.observation_space.start)
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(self.n,), dtype=np.float32)
 
-    def observation(self, observation: Any) -> np.ndarray:
-        vector = np.zeros(self.n, dtype=np.float32)
-        vector[int(observation) - self.first] = 1.0
-        return vector
+def flattenable(space: spaces.Space) -> bool:
+    """Whether ``gymnasium.spaces.flatten`` makes a meaningful vector of it: Box, Discrete, MultiDiscrete and
+    MultiBinary parts, in any Tuple or Dict of them (Text, Graph and Sequence are not)."""
+    if isinstance(space, spaces.Tuple):
+        return all(flattenable(part) for part in space.spaces)
+    if isinstance(space, spaces.Dict):
+        return all(flattenable(part) for part in space.spaces.values())
+    return isinstance(space, FLAT_PARTS) and not (isinstance(space, spaces.Box) and len(space.shape) >= 2)
 
 
 def check_vector_obs(env: gym.Env, env_id: str) -> None:
     space = env.observation_space
     if isinstance(space, spaces.Box) and len(space.shape) >= 2:
         raise UsageError(f"{env_id} has image observations {space.shape}; use algos/dqn_atari.py for pixels")
-    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-        raise UsageError(f"the MLP Q-network needs a flat Box observation; {env_id} has {space}")
+    if not flattenable(space):
+        raise UsageError(f"the MLP Q-network needs an observation gymnasium can flatten into a vector (Box, Discrete, "
+                         f"MultiDiscrete, MultiBinary, or a Tuple or Dict of them); {env_id} has {space}")
 
 
 def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | None = None) -> gym.Env:
@@ -58,9 +58,13 @@ def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | No
         raise UsageError(f"{env_id} is an Atari game with image observations; use algos/dqn_atari.py")
     env = gym_make(env_id, hint="; for Atari games use algos/dqn_atari.py", render_mode=render_mode)
     check_discrete(env, env_id)
-    if isinstance(env.observation_space, spaces.Discrete):
-        env = OneHot(env)
     check_vector_obs(env, env_id)
+    if not (isinstance(env.observation_space, spaces.Box) and len(env.observation_space.shape) == 1):
+        # gymnasium's own flattening (one-hot for the discrete parts), as float32 numbers for the MLP and the buffer;
+        # casting a float64 Box's bounds to float32 makes gymnasium warn, which says nothing to fix here
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
+            env = DtypeObservation(FlattenObservation(env), np.float32)
     env = EpisodeStats(env)
     seed_spaces(env, seed)
     return env
