@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dqn_core.envs import Family, families, family_for
-from dqn_core.envs.common import gym_make
+from dqn_core.envs.common import flattenable, gym_make
 from dqn_core.run import parse_args, within
 
 
@@ -63,7 +63,7 @@ def observation_kind(space: gym.Space) -> str:
         return "vector"
     if isinstance(space, spaces.Box) and len(space.shape) in (2, 3):
         return "image"
-    return "other"
+    return "parts" if flattenable(space) else "other"
 
 
 def play(env: gym.Env, steps: int, seed: int) -> dict:
@@ -112,6 +112,10 @@ def verdicts(env_id: str, env: gym.Env, stats: dict, steps: int) -> list[tuple[s
     elif kind == "discrete":
         out.append(("observation sufficient", "ok", f"a cell index of {env.observation_space.n}: the whole state; "
                                                     "one-hot it (the vector file does)"))
+    elif kind == "parts":
+        out.append(("observation sufficient", "ok", f"{type(env.observation_space).__name__} of parts that the vector "
+                    f"file flattens into {spaces.flatdim(env.observation_space)} numbers (gymnasium's "
+                    "FlattenObservation, one-hot for the discrete ones)"))
     elif kind == "image":
         out.append(("observation sufficient", "warn", f"image frames {shape}: one frame shows no motion; stack "
                                                       "frames (the Atari file stacks 4) or add memory"))
@@ -148,7 +152,7 @@ def advice(env_id: str, env: gym.Env, results: list[tuple[str, str, str]]) -> st
     if results[0][1] == "no":
         return "not a DQN task as it stands: its actions are not discrete"
     kind = observation_kind(env.observation_space)
-    family = owner(env_id) or (family_for(env_id, pixels=False) if kind in ("vector", "discrete") else None)
+    family = owner(env_id) or (family_for(env_id, pixels=False) if kind in ("vector", "discrete", "parts") else None)
     if family is None or not family.training_file:
         return "image observations outside the env families: the Nature CNN needs a frame pipeline for this env first"
     start = f"python {family.training_file} --env-id {env_id}"

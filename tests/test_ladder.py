@@ -141,6 +141,8 @@ def test_a_composite_observation_trains_resumes_both_ways_and_renders(tmp_path, 
 
 
 @pytest.mark.parametrize(("env_id", "lines"), [
+    (f"{COMPOSITE}Dict-v0", ["[  ok] observation sufficient: Dict of parts that the vector file flattens into 9",
+                             f"start from    python algos/dqn_cartpole.py --env-id {COMPOSITE}Dict-v0"]),
     ("CartPole-v1", ["[  ok] discrete actions", "start from    python algos/dqn_cartpole.py --env-id CartPole-v1"]),
     ("MountainCar-v0", ["[  no] rewards within reasonable time: the reward is always -1 and no episode terminates",
                         "n-step returns"]),

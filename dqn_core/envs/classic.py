@@ -1,7 +1,7 @@
 """The task ladder's vector tasks: gymnasium's classic control and toy text, Box2D, and our GridWorld.
 
 - ``check_vector_obs(env, env_id)``: ``UsageError`` unless ``gymnasium.spaces.flatten`` makes a
-  vector of the observation (``flattenable``): images go to the pixel files, Text, Graph and
+  vector of the observation (``dqn_core.envs.common.flattenable``): images go to the pixel files, Text, Graph and
   Sequence spaces are refused in one line naming the space.
 - ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + those checks +
   gymnasium's ``FlattenObservation`` (one-hot for discrete parts: FrozenLake's cell, GridWorld's
@@ -25,23 +25,10 @@ from gymnasium import spaces
 from gymnasium.wrappers import DtypeObservation, FlattenObservation
 
 from dqn_core.envs import Family, gridworld
-from dqn_core.envs.common import EpisodeStats, check_discrete, gym_make, seed_spaces
+from dqn_core.envs.common import EpisodeStats, check_discrete, flattenable, gym_make, seed_spaces
 from dqn_core.errors import UsageError
 
 gridworld.register()
-
-
-FLAT_PARTS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
-
-
-def flattenable(space: spaces.Space) -> bool:
-    """Whether ``gymnasium.spaces.flatten`` makes a meaningful vector of it: Box, Discrete, MultiDiscrete and
-    MultiBinary parts, in any Tuple or Dict of them (Text, Graph and Sequence are not)."""
-    if isinstance(space, spaces.Tuple):
-        return all(flattenable(part) for part in space.spaces)
-    if isinstance(space, spaces.Dict):
-        return all(flattenable(part) for part in space.spaces.values())
-    return isinstance(space, FLAT_PARTS) and not (isinstance(space, spaces.Box) and len(space.shape) >= 2)
 
 
 def check_vector_obs(env: gym.Env, env_id: str) -> None:

@@ -25,6 +25,7 @@ never loads the emulator of another family.
 - ``did_you_mean(name, known, key=None)``: the closest known name, for those lines.
 - ``check_discrete(env, env_id)``: ``UsageError`` unless the actions are ``Discrete``.
 - ``seed_spaces(env, seed)``: seeds the action and observation spaces.
+- ``flattenable(space)``: whether ``gymnasium.spaces.flatten`` makes a meaningful vector of a space.
 
 Every wrapper records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so
 ``gym.make(env.spec)`` rebuilds the same chain and gymnasium's ``check_env`` passes on it.
@@ -170,6 +171,19 @@ def unknown_env_id(env_id: str, hint: str = "") -> UsageError:
 def check_discrete(env: gym.Env, env_id: str) -> None:
     if not isinstance(env.action_space, spaces.Discrete):
         raise UsageError(f"DQN needs a Discrete action space; {env_id} has {env.action_space}")
+
+
+FLAT_PARTS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+
+
+def flattenable(space: spaces.Space) -> bool:
+    """Whether ``gymnasium.spaces.flatten`` makes a meaningful vector of it: Box, Discrete, MultiDiscrete and
+    MultiBinary parts, in any Tuple or Dict of them (Text, Graph and Sequence are not)."""
+    if isinstance(space, spaces.Tuple):
+        return all(flattenable(part) for part in space.spaces)
+    if isinstance(space, spaces.Dict):
+        return all(flattenable(part) for part in space.spaces.values())
+    return isinstance(space, FLAT_PARTS) and not (isinstance(space, spaces.Box) and len(space.shape) >= 2)
 
 
 def seed_spaces(env: gym.Env, seed: int | None) -> None:
