@@ -120,6 +120,8 @@ ENVS = {
         "box-actions": ("Pendulum-v1", ["DQN needs a Discrete action space; Pendulum-v1 has Box("]),
         "multidiscrete-actions": (TOY_ENV, ["DQN needs a Discrete action space", "MultiDiscrete"]),
         "atari-pixels": ("ALE/Pong-v5", ["image observations", "use algos/dqn_atari.py"]),
+        "module-missing": ("nosuchpackage.envs:Foo-v0",
+                           ["cannot import the module 'nosuchpackage.envs'", "PYTHONPATH"]),
     },
     "atari": {
         "env-typo": ("Pongg-v4", ["did you mean PongNoFrameskip-v4", "python scripts/list_envs.py"]),

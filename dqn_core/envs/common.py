@@ -159,6 +159,12 @@ def gym_make(env_id: str, hint: str = "", **kwargs: Any) -> gym.Env:
         if env_id in gym.registry:
             raise
         raise unknown_env_id(env_id, hint) from None
+    except ModuleNotFoundError:  # a "module:Id" whose module does not import (gymnasium re-raises it)
+        if ":" not in env_id:
+            raise
+        module = env_id.split(":", 1)[0]
+        raise UsageError(f"{env_id}: cannot import the module {module!r} that should register it; install it, or "
+                         "put its folder on PYTHONPATH") from None
 
 
 def unknown_env_id(env_id: str, hint: str = "") -> UsageError:
