@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dqn_core.envs import Family, families, family_for
+from dqn_core.envs import family_for, owner
 from dqn_core.envs.common import flattenable, gym_make
 from dqn_core.run import parse_args, within
 
@@ -42,11 +42,6 @@ class Args:
     """random-policy steps to play"""
     seed: within(int, 0, 2**32 - 1) = 0
     """seed of the env and the random actions"""
-
-
-def owner(env_id: str) -> Family | None:
-    """The env family that owns this id (Atari's for ALE ids), if one does."""
-    return next((family for family in families() if family.owns(env_id)), None)
 
 
 def make(env_id: str) -> gym.Env:

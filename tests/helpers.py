@@ -70,3 +70,9 @@ def needs(*modules: str) -> pytest.MarkDecorator:
     absent = [m for m in modules if importlib.util.find_spec(m) is None]
     reason = ", ".join(f'{m} is not installed (pip install -e ".[{EXTRAS[m]}]")' for m in absent)
     return pytest.mark.skipif(bool(absent), reason=reason)
+
+
+def anonymous_bytes() -> int:
+    """This process's anonymous resident memory (RssAnon): what a second copy of an array would add to."""
+    status = Path("/proc/self/status").read_text()
+    return int(next(line for line in status.splitlines() if line.startswith("RssAnon:")).split()[1]) * 1024

@@ -17,6 +17,7 @@ import dqn_core.checkpoint
 from dqn_core.checkpoint import MISSING_ZSTD, default_codec, load_checkpoint, pack, save_checkpoint, unpack_into
 from dqn_core.errors import CheckpointError
 from dqn_core.replay.buffers import FrameReplayBuffer, ReplayBuffer
+from tests.helpers import anonymous_bytes
 
 HAVE_ZSTD = importlib.util.find_spec("zstandard") is not None
 CODECS = ["zlib", pytest.param("zstd", marks=pytest.mark.skipif(not HAVE_ZSTD, reason='needs ".[compress]"'))]
@@ -111,10 +112,6 @@ def test_a_buffer_state_from_before_compression_still_loads():
 @pytest.mark.slow
 def test_loading_a_packed_buffer_holds_no_second_copy(tmp_path: Path):
     """Chunks are memory-mapped and decompressed one at a time into the live ring."""
-    def anonymous_bytes() -> int:
-        status = Path("/proc/self/status").read_text()
-        return int(next(line for line in status.splitlines() if line.startswith("RssAnon:")).split()[1]) * 1024
-
     buffer = FrameReplayBuffer(30_000, frame_shape=(84, 84), stack=4, seed=0)  # 212 MB of frames
     frames = np.zeros((4, 84, 84), np.uint8)
     for t in range(30_000):

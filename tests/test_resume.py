@@ -28,7 +28,7 @@ from dqn_core.evaluation import evaluate
 from dqn_core.experiment import Experiment
 from dqn_core.networks import NatureCNN, QNetwork
 from dqn_core.replay.buffers import ReplayBuffer
-from tests.helpers import ATARI, CLASSIC, ROOT, TINY, run, run_in_process
+from tests.helpers import ATARI, CLASSIC, ROOT, TINY, anonymous_bytes, run, run_in_process
 
 pytestmark = pytest.mark.slow
 
@@ -239,10 +239,6 @@ def test_kill_9_then_resume_loses_at_most_one_checkpoint_interval(tmp_path):
 
 def test_a_saved_buffer_is_read_from_the_file_not_copied_into_memory(tmp_path):
     """Checkpoints are memory-mapped: loading one holds no second copy of a saved buffer (7.2 GB at 1M)."""
-    def anonymous_bytes() -> int:
-        status = Path("/proc/self/status").read_text()
-        return int(next(line for line in status.splitlines() if line.startswith("RssAnon:")).split()[1]) * 1024
-
     save_checkpoint(tmp_path / "big.pt", {"parts": {"buffer": {"frames": np.ones(200 * 2**20, np.uint8)}}})
     before = anonymous_bytes()
     frames = load_checkpoint(tmp_path / "big.pt")["parts"]["buffer"]["frames"]

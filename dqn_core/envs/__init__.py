@@ -63,12 +63,14 @@ def families() -> tuple[Family, ...]:
     return tuple(found)
 
 
+def owner(env_id: str) -> Family | None:
+    """The family whose ids include ``env_id``, if one does."""
+    return next((family for family in families() if family.owns(env_id)), None)
+
+
 def family_for(env_id: str, pixels: bool) -> Family:
     """The family that owns ``env_id``; else the one that plays pixel (or vector) models."""
-    owners = [family for family in families() if family.owns(env_id)]
-    if owners:
-        return owners[0]
-    return next(family for family in families() if family.plays == ("pixels" if pixels else "vectors"))
+    return owner(env_id) or next(family for family in families() if family.plays == ("pixels" if pixels else "vectors"))
 
 
 def register_all() -> None:
