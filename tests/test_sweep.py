@@ -93,16 +93,35 @@ def ray_head():
     port = free_port()
     env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(16))
     temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths must stay under 108 bytes
-    started = subprocess.run([ray, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
+    # In a session of its own: its daemons keep that process group, so stopping the group stops this head and
+    # nothing else (`ray stop` would stop every Ray on the machine, a user's running sweep included).
+    start = subprocess.Popen([ray, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
                               "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
-                              "--temp-dir", temp], capture_output=True, text=True, timeout=180,
-                             env=env)
+                              "--temp-dir", temp], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env, start_new_session=True)
     try:
-        assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
+        out, err = start.communicate(timeout=180)
+        assert start.returncode == 0, out[-2000:] + err[-2000:]
         yield f"127.0.0.1:{port}", env
     finally:
-        subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        stop_process_group(start.pid)
         shutil.rmtree(temp, ignore_errors=True)
+
+
+def stop_process_group(group: int) -> None:
+    """SIGTERM to every process of the group, then SIGKILL to whatever is left after 10 s."""
+    for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 0.0)):
+        try:
+            os.killpg(group, sig)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(group, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.2)
 
 
 def token_authentication() -> bool:
