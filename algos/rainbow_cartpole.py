@@ -47,6 +47,8 @@ class Args:
     """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
     env_id: str = "CartPole-v1"
     """gymnasium id of a task with a Box or Discrete (one-hot encoded) observation and Discrete actions"""
+    frame_stack: within(int, 1, 64) = 1
+    """observations per input: the last k, flattened into one vector (1: the current one only)"""
     hidden: tuple[int, ...] = (120, 84)
     """sizes of the MLP's hidden layers (CleanRL's CartPole network), each in [1, 4096]"""
     total_timesteps: within(int, 1) = 500_000
@@ -114,8 +116,8 @@ if __name__ == "__main__":
     seed_everything(args.seed, args.torch_deterministic)
     rng = np.random.default_rng(args.seed)
 
-    env = make_classic_env(args.env_id, seed=args.seed)
-    eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000)
+    env = make_classic_env(args.env_id, seed=args.seed, frame_stack=args.frame_stack)
+    eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000, frame_stack=args.frame_stack)
     obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
 
     q_network = QNetwork(obs_dim, n_actions, hidden=args.hidden, dueling=True, atoms=args.atoms, v_min=args.v_min,

@@ -40,7 +40,7 @@ The MLP and both CNNs take the same options:
 
 - ``RecurrentQNetwork(n_actions, obs_shape, encoder="mlp", hidden=(128,), lstm_size=128, ...)``: DRQN
   (Hausknecht & Stone 2015): an encoder (an MLP over the flattened observation, or the Nature torso
-  for ``(C, H, W)`` uint8 frames, scaled by 1/255) -> an LSTM cell -> a linear Q head, per step.
+  for ``(C, H, W)`` uint8 frames, scaled by 1/255) -> a one-layer LSTM -> a linear Q head, per step.
   ``sequence(obs, state, resets)`` runs ``(B, T, *obs_shape)`` and returns ``(B, T, n_actions)`` and
   the final state; ``resets`` ``(B, T)`` zeroes the state before the steps where it is 1 (an
   episode's start). ``step(obs, state)`` is one step ``(B, *obs_shape)``; ``initial_state(batch)``
@@ -62,6 +62,7 @@ network from such a config.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -336,8 +337,16 @@ class MinAtarCNN(_QValues):
         return self.head(self.torso(obs.flatten(1, 2).float()))
 
 
+def _lstm_cell_names(module: nn.Module, state_dict: dict, prefix: str, *args: Any) -> None:
+    """Model files written when the network used ``nn.LSTMCell`` name its weights without ``_l0``; same shapes."""
+    for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+        old = f"{prefix}lstm.{name}"
+        if old in state_dict:
+            state_dict[f"{old}_l0"] = state_dict.pop(old)
+
+
 class RecurrentQNetwork(nn.Module):
-    """DRQN: an encoder, an LSTM cell and a linear head; Q-values for every step of a sequence."""
+    """DRQN: an encoder, a one-layer LSTM and a linear head; Q-values for every step of a sequence."""
 
     recurrent = True
 
@@ -363,9 +372,10 @@ class RecurrentQNetwork(nn.Module):
         else:
             raise ValueError(f"unknown encoder {encoder!r}: mlp or nature_cnn")
         self.encoder = nn.Sequential(*layers)
-        self.lstm = nn.LSTMCell(width, lstm_size)
+        self.lstm = nn.LSTM(width, lstm_size, batch_first=True)
         self.head = OutputLinear(lstm_size, n_actions)
         self.to(device)
+        self.register_load_state_dict_pre_hook(_lstm_cell_names)
 
     def initial_state(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         zeros = torch.zeros(batch, self.lstm_size, device=self.head.weight.device)
@@ -377,20 +387,23 @@ class RecurrentQNetwork(nn.Module):
     def sequence(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None,
                  resets: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         batch, steps = obs.shape[:2]
-        if steps == 0:  # an empty burn-in: the state as given
-            state = state if state is not None else self.initial_state(batch)
-            return obs.new_zeros((batch, 0, self.n_actions), dtype=torch.float32), state
-        features = self._encode(obs.flatten(0, 1)).view(batch, steps, -1)  # the encoder sees all steps at once
         h, c = state if state is not None else self.initial_state(batch)
-        keep = None if resets is None else (1.0 - resets.float()).unsqueeze(2)  # (B, T, 1): 0 where a reset is
-        starts = [] if resets is None else resets.any(dim=0).tolist()  # the steps where some sequence resets
+        if steps == 0:  # an empty burn-in: the state as given
+            return obs.new_zeros((batch, 0, self.n_actions), dtype=torch.float32), (h, c)
+        features = self._encode(obs.flatten(0, 1)).view(batch, steps, -1)  # the encoder sees all steps at once
+        # torch's LSTM loops over time in C++, far faster than a Python loop over an LSTMCell; a reset (zeroing a
+        # sequence's state before a step) cuts time into runs that it goes through one call each
+        cuts = [] if resets is None else resets.any(dim=0).nonzero().flatten().tolist()
+        bounds = sorted({0, *cuts, steps})
         outputs = []
-        for t in range(steps):
-            if starts and starts[t]:
-                h, c = h * keep[:, t], c * keep[:, t]
-            h, c = self.lstm(features[:, t], (h, c))
-            outputs.append(h)
-        return self.head(torch.stack(outputs, dim=1)), (h, c)
+        for start, end in itertools.pairwise(bounds):
+            if start in cuts:
+                keep = (1.0 - resets[:, start].float()).unsqueeze(1)  # (B, 1): 0 for the sequences that reset
+                h, c = h * keep, c * keep
+            out, (h, c) = self.lstm(features[:, start:end], (h.unsqueeze(0), c.unsqueeze(0)))
+            h, c = h[0], c[0]
+            outputs.append(out)
+        return self.head(torch.cat(outputs, dim=1)), (h, c)
 
     def step(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
              ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:

@@ -23,7 +23,7 @@ ATARI_TINY = ["--total-timesteps", "240", "--learning-starts", "80", "--buffer-s
               "--target-network-frequency", "50", "--eval-freq", "120", "--eval-episodes", "1",
               "--eval-max-steps", "30", "--checkpoint-freq", "120"]
 CLASSIC = ["dqn_cartpole", "double_dqn_cartpole", "dueling_dqn_cartpole", "nstep_dqn_cartpole", "per_dqn_cartpole",
-           "rainbow_cartpole"]
+           "rainbow_cartpole", "drqn_cartpole"]
 ATARI = ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari", "per_dqn_atari", "rainbow_atari"]
 VIZDOOM = ["dqn_vizdoom"]
 CRAFTER = ["dqn_crafter"]

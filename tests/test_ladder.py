@@ -104,6 +104,30 @@ def test_every_observation_is_gymnasiums_own_flattening_value_for_value(env_id):
             obs, _ = env.reset()
 
 
+@pytest.mark.parametrize("env_id, k", [("CartPole-v1", 3), ("FrozenLake-v1", 2), ("Acrobot-v1", 1)])
+def test_a_frame_stack_is_the_last_k_observations_flattened_oldest_first(env_id, k):
+    """Against the same env unstacked, over random episodes: at reset k copies of the first observation, then a
+    window sliding one observation a step; rewards and episode ends unchanged."""
+    stacked, plain = make_classic_env(env_id, seed=3, frame_stack=k), make_classic_env(env_id, seed=3)
+    dim = plain.observation_space.shape[0]
+    assert stacked.observation_space.shape == (k * dim,)
+    assert stacked.observation_space.contains(stacked.reset(seed=3)[0])
+    rng = np.random.default_rng(0)
+    for episode in range(3):
+        obs, _ = stacked.reset(seed=episode)
+        history = [plain.reset(seed=episode)[0]] * k
+        assert np.array_equal(obs, np.concatenate(history))
+        for _ in range(60):
+            action = int(rng.integers(plain.action_space.n))
+            obs, reward, terminated, truncated, _ = stacked.step(action)
+            expected = plain.step(action)
+            history = [*history[1:], expected[0]]
+            assert np.array_equal(obs, np.concatenate(history)) and (reward, terminated, truncated) == expected[1:4]
+            if terminated or truncated:
+                break
+
+
+
 @pytest.mark.parametrize("space", [spaces.Text(5), spaces.Sequence(spaces.Discrete(2)),
                                    spaces.Graph(spaces.Box(0, 1, (2,)), None)], ids=["text", "sequence", "graph"])
 def test_an_observation_gymnasium_cannot_flatten_is_one_line_naming_it(space):

@@ -33,7 +33,7 @@ def test_training_file_runs_and_writes_the_run_layout(tiny_runs, algo):
     assert "| Training Steps | Mean Eval Return | Std Dev | Mean Episode Length |" in result.stdout
     assert "eval over" in result.stdout and "+-" in result.stdout
     model = load_checkpoint(run_dir / "final_model.pt")
-    assert model["algo"] == algo and model["network"]["dueling"] == algo.startswith(("dueling", "rainbow"))
+    assert model["algo"] == algo and model["network"].get("dueling", False) == algo.startswith(("dueling", "rainbow"))
 
 
 def test_atari_logs_full_game_returns(tmp_path):

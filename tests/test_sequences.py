@@ -179,6 +179,44 @@ def test_sequence_equals_step_by_step_and_resets_zero_the_state(encoder, shape):
     assert build_q_network(net.config).config == net.config
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_sequence_equals_a_python_loop_over_an_lstm_cell_with_random_resets(data):
+    """The network's LSTM over runs between resets against the naive loop: one ``nn.LSTMCell`` step at a time with
+    the same weights, zeroing a sequence's state before each step where it resets; from a given state or zeros."""
+    batch, steps = data.draw(st.integers(1, 4)), data.draw(st.integers(1, 12))
+    torch.manual_seed(data.draw(st.integers(0, 1000)))
+    net = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
+    cell = torch.nn.LSTMCell(6, 4)
+    cell.load_state_dict({name: getattr(net.lstm, f"{name}_l0") for name in ("weight_ih", "weight_hh", "bias_ih",
+                                                                            "bias_hh")})
+    obs = torch.randn(batch, steps, 5)
+    resets = torch.tensor(data.draw(st.lists(st.lists(st.booleans(), min_size=steps, max_size=steps),
+                                             min_size=batch, max_size=batch)), dtype=torch.float32)
+    given = data.draw(st.booleans())
+    state = (torch.randn(batch, 4), torch.randn(batch, 4)) if given else None
+    with torch.no_grad():
+        q, (h, c) = net.sequence(obs, state, resets=resets)
+        ref_h, ref_c = state if given else (torch.zeros(batch, 4), torch.zeros(batch, 4))
+        ref_q = []
+        for t in range(steps):
+            keep = (1 - resets[:, t]).unsqueeze(1)
+            ref_h, ref_c = cell(net.encoder(obs[:, t]), (ref_h * keep, ref_c * keep))
+            ref_q.append(net.head(ref_h))
+    torch.testing.assert_close(q, torch.stack(ref_q, dim=1))
+    torch.testing.assert_close((h, c), (ref_h, ref_c))
+
+
+def test_a_model_file_from_the_lstm_cell_network_still_loads():
+    """Earlier versions stored the LSTM as an ``nn.LSTMCell`` (``lstm.weight_ih``, ...): the same weights, renamed."""
+    net = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
+    old = {name.replace("_l0", ""): value for name, value in net.state_dict().items()}
+    assert "lstm.weight_ih" in old
+    loaded = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
+    loaded.load_state_dict(old)
+    assert all(torch.equal(value, loaded.state_dict()[name]) for name, value in net.state_dict().items())
+
+
 def test_hidden_state_is_a_checkpoint_part(tmp_path):
     net = RecurrentQNetwork(3, (4,), hidden=(8,), lstm_size=5)
     memory = HiddenState(net)

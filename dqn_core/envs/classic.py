@@ -3,10 +3,12 @@
 - ``check_vector_obs(env, env_id)``: ``UsageError`` unless ``gymnasium.spaces.flatten`` makes a
   vector of the observation (``dqn_core.envs.common.flattenable``): images go to the pixel files, Text, Graph and
   Sequence spaces are refused in one line naming the space.
-- ``make_classic_env(env_id, seed=None, render_mode=None)``: ``gym_make`` + those checks +
-  gymnasium's ``FlattenObservation`` (one-hot for discrete parts: FrozenLake's cell, GridWorld's
-  index, any Tuple or Dict of parts) and ``DtypeObservation`` to float32 for an observation that is
-  not already a flat Box + ``EpisodeStats``, for the MLP files. ``seed`` seeds the
+- ``make_classic_env(env_id, seed=None, render_mode=None, frame_stack=1)``: ``gym_make`` + those
+  checks + gymnasium's ``FlattenObservation`` (one-hot for discrete parts: FrozenLake's cell,
+  GridWorld's index, any Tuple or Dict of parts) and ``DtypeObservation`` to float32 for an
+  observation that is not already a flat Box + ``EpisodeStats``, for the MLP files. With
+  ``frame_stack`` k > 1 the observation is the last k of them, oldest first, flattened into one
+  vector (``FrameStack``: at reset k copies of the first). ``seed`` seeds the
   action and observation spaces; pass it to the first ``env.reset(seed=...)`` too. Our own ids
   (``dqn/GridWorld-v0`` and the others of ``dqn_core.envs.gridworld``) are registered on import.
 - ``FAMILY``: what the harness needs: this family plays every vector model whose env no other
@@ -25,7 +27,7 @@ from gymnasium import spaces
 from gymnasium.wrappers import DtypeObservation, FlattenObservation
 
 from dqn_core.envs import Family, gridworld
-from dqn_core.envs.common import EpisodeStats, check_discrete, flattenable, gym_make, seed_spaces
+from dqn_core.envs.common import EpisodeStats, FrameStack, check_discrete, flattenable, gym_make, seed_spaces
 from dqn_core.errors import UsageError
 
 gridworld.register()
@@ -40,7 +42,8 @@ def check_vector_obs(env: gym.Env, env_id: str) -> None:
                          f"MultiDiscrete, MultiBinary, or a Tuple or Dict of them); {env_id} has {space}")
 
 
-def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | None = None) -> gym.Env:
+def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | None = None,
+                     frame_stack: int = 1) -> gym.Env:
     if re.search(r"^ALE/|NoFrameskip-v\d+$", env_id):  # without loading the ALE: vector files never do
         raise UsageError(f"{env_id} is an Atari game with image observations; use algos/dqn_atari.py")
     rendering = {"render_mode": render_mode} if render_mode else {}  # some envs (POPGym's) take no render_mode
@@ -54,14 +57,16 @@ def make_classic_env(env_id: str, seed: int | None = None, render_mode: str | No
             warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
             env = DtypeObservation(FlattenObservation(env), np.float32)
     env = EpisodeStats(env)
+    if frame_stack > 1:
+        env = FlattenObservation(FrameStack(env, k=frame_stack))
     seed_spaces(env, seed)
     return env
 
 
 def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
               render_mode: str | None = None) -> gym.Env:
-    """The env a vector model plays (``dqn_core.experiment.env_for_model``)."""
-    return make_classic_env(env_id, seed=seed, render_mode=render_mode)
+    """The env a vector model plays (``dqn_core.experiment.env_for_model``), with the frame stack it was trained on."""
+    return make_classic_env(env_id, seed=seed, render_mode=render_mode, frame_stack=trained.get("frame_stack") or 1)
 
 
 FAMILY = Family("classic", model_env, plays="vectors", register=gridworld.register,

@@ -17,8 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from dqn_core.envs import Family
-from dqn_core.envs.classic import make_classic_env
+from dqn_core.envs import Family, classic
 from dqn_core.errors import UsageError
 
 MISSING = 'POPGym is not installed; install it with: pip install -e ".[popgym]"'
@@ -34,7 +33,7 @@ def _register() -> None:
 def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], seed: int | None = None,
               render_mode: str | None = None) -> gym.Env:
     """The env a model plays (``dqn_core.experiment.env_for_model``): the vector files' own."""
-    return make_classic_env(env_id, seed=seed, render_mode=render_mode)
+    return classic.model_env(env_id, trained, network, seed=seed, render_mode=render_mode)
 
 
 FAMILY = Family("popgym", model_env, ids=r"^popgym-", register=_register, extras={"popgym": "popgym"},

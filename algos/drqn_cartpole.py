@@ -1,0 +1,184 @@
+"""DRQN (Hausknecht & Stone 2015) on vector tasks: an LSTM remembers what one observation no longer shows.
+
+    python algos/drqn_cartpole.py --env-id popgym-RepeatFirstEasy-v0   # whole 51-step episodes from a zero state
+    python algos/drqn_cartpole.py --env-id CartPole-v1 --sequence-length 8 --burn-in 4
+
+algos/dqn_cartpole.py's loop with three changes, as algos/drqn_minigrid.py makes to
+algos/dqn_minigrid.py: the Q-network has a recurrent state, carried from step to step while acting
+(reset when an episode starts, saved in checkpoints); the replay samples windows of consecutive steps
+instead of single transitions; the loss runs the network over each window, after a burn-in that only
+warms up the state (R2D2, Kapturowski et al. 2019). With --sequence-length at least an episode's
+length and no burn-in, every window starts at its episode's first step, from the zero state the agent
+acted with: nothing is approximated (POPGym's RepeatFirstEasy: 51 steps).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from dqn_core.envs.classic import make_classic_env
+from dqn_core.experiment import Experiment
+from dqn_core.networks import HiddenState, RecurrentQNetwork
+from dqn_core.replay.sequences import SequenceReplayBuffer
+from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
+from dqn_core.schedules import linear_schedule
+from dqn_core.td import dqn_loss, td_target
+
+ALGO = Path(__file__).stem
+
+
+@dataclass
+class Args:
+    exp_name: str = ALGO
+    """name of this experiment (part of the run folder name; no path separators)"""
+    seed: within(int, 0, 2**32 - 1) = 1
+    """seed of python, numpy, torch and the env"""
+    torch_deterministic: bool = True
+    """on CUDA, deterministic cuDNN kernels (CPU runs repeat exactly for a given seed either way)"""
+    device: str = "auto"
+    """auto, cpu, cuda, cuda:N or mps (auto: CUDA, then MPS, then the CPU)"""
+    output_dir: str = "runs"
+    """folder that holds one sub-folder per run"""
+    run_name: str | None = None
+    """name of the run folder, no path separators (None: <env>__<exp>__<seed>__<time>)"""
+    env_id: str = "CartPole-v1"
+    """gymnasium id of a task with a Box or Discrete (one-hot encoded) observation and Discrete actions (the
+    popgym-* ids of POPGym's memory tasks need the popgym extra)"""
+    hidden: tuple[int, ...] = (64,)
+    """sizes of the MLP encoder's hidden layers (before the LSTM), each in [1, 4096]"""
+    lstm_size: within(int, 1, 4096) = 64
+    """units of the LSTM cell"""
+    sequence_length: within(int, 1, 1000) = 52
+    """steps of each replayed window that are trained on (52: a whole RepeatFirstEasy episode)"""
+    burn_in: within(int, 0, 1000) = 0
+    """steps before them that only warm up the recurrent state (0: windows start from zeros)"""
+    total_timesteps: within(int, 1) = 100_000
+    """environment steps to train for"""
+    learning_rate: within(float, 0, above=True) = 2.5e-4
+    """Adam learning rate"""
+    buffer_size: within(int, 1) = 100_000
+    """replay capacity in observations (a step uses one, an episode's last observation one more)"""
+    gamma: within(float, 0, 1) = 0.99
+    """discount factor"""
+    target_network_frequency: within(int, 1) = 500
+    """steps between copies of the online network into the target network"""
+    batch_size: within(int, 1) = 16
+    """windows per gradient step (each trains up to --sequence-length steps) (and at most --buffer-size)"""
+    exploration_initial_eps: within(float, 0, 1) = 1.0
+    """epsilon at the start of training"""
+    exploration_final_eps: within(float, 0, 1) = 0.05
+    """epsilon after the exploration phase"""
+    exploration_fraction: within(float, 0, 1) = 0.5
+    """fraction of total_timesteps over which epsilon decays linearly to its final value"""
+    learning_starts: within(int, 0) = 10_000
+    """steps of random-ish play before the first gradient step (at least --batch-size)"""
+    train_frequency: within(int, 1) = 4
+    """env steps between gradient steps"""
+    loss: Literal["mse", "huber"] = "huber"
+    """TD loss: Huber (smooth L1, as SB3) or mean squared error"""
+    bf16: bool = False
+    """compute the TD update under bfloat16 autocast (faster on CPUs with AMX and on recent GPUs)"""
+    max_grad_norm: within(float, 0) = 10.0
+    """clip the gradient's global norm to this (0 turns clipping off)"""
+    eval_freq: within(int, 0) = 10_000
+    """evaluate every this many steps (0: only at the end)"""
+    eval_episodes: within(int, 1) = 20
+    """episodes per evaluation"""
+    eval_epsilon: within(float, 0, 1) = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_max_steps: within(int, 1) = 10_000
+    """step cap of one evaluation episode, so a stuck policy cannot hang the run"""
+    checkpoint_freq: within(int, 0) = 0
+    """write a resumable checkpoint every this many steps (0: never)"""
+    save_buffer: bool = False
+    """put the replay buffer into the checkpoints (exact resume; without it a resume refills the buffer)"""
+    resume: str | None = None
+    """checkpoint to continue from; flags not given default to the values saved in it"""
+
+
+if __name__ == "__main__":
+    args = parse_args(Args)
+    device = pick_device(args.device, bf16=args.bf16)
+    seed_everything(args.seed, args.torch_deterministic)
+    rng = np.random.default_rng(args.seed)
+
+    env = make_classic_env(args.env_id, seed=args.seed)  # one observation per step: the LSTM remembers
+    eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000)
+    obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
+
+    q_network = RecurrentQNetwork(n_actions, (obs_dim,), hidden=args.hidden, lstm_size=args.lstm_size, device=device)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
+    target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
+
+    rb = SequenceReplayBuffer(args.buffer_size, (obs_dim,), np.float32, length=args.sequence_length,
+                              burn_in=args.burn_in, gamma=args.gamma, device=device, seed=args.seed)
+    memory = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
+
+    # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
+    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+             "rng": rng, "env": env, "buffer": rb, "memory": memory}
+    run = Experiment(args, ALGO, saved, eval_env, device)
+    # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
+    start_step, obs, learning_starts = run.begin()
+    if not run.env_restored:
+        memory.reset()  # a new episode starts with an empty memory
+
+    for global_step in range(start_step, args.total_timesteps):
+        # act: epsilon-greedy on the online network; the memory takes in every observation, also before a random action
+        epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
+                                  args.exploration_fraction * args.total_timesteps, global_step)
+        with torch.no_grad():
+            q_values, memory.value = q_network.step(torch.from_numpy(obs).to(device).unsqueeze(0), memory.value)
+        if rng.random() < epsilon:
+            action = int(rng.integers(n_actions))
+        else:
+            action = int(q_values.argmax().item())
+
+        # step and store; next_obs is the real last observation even when the episode was truncated
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, next_obs, action, reward, terminated, truncated)
+        run.log_episode(global_step, info)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+            memory.reset()  # a new episode: nothing to remember yet
+
+        # train: one TD step over a batch of windows every train_frequency env steps
+        if global_step >= learning_starts:
+            if global_step % args.train_frequency == 0:
+                data = rb.sample(args.batch_size)  # obs (W, B + L + 1, ...); steps, masks (W, B + L); B = burn-in
+                b = args.burn_in
+                with bf16_autocast(device, args.bf16):
+                    with torch.no_grad():  # the target is a fixed number: no gradient flows into it
+                        # the target network runs over the whole window, its own burn-in included
+                        next_q = target_network.sequence(data.obs, resets=data.resets)[0][:, b + 1:]
+                        target = td_target(data.rewards[:, b:].flatten(), data.discounts[:, b:].flatten(),
+                                           next_q.flatten(0, 1))
+                        # burn-in: the first b steps only warm up the online network's state
+                        _, state = q_network.sequence(data.obs[:, :b], resets=data.resets[:, :b])
+                    q = q_network.sequence(data.obs[:, b:-1], state, resets=data.resets[:, b:-1])[0]
+                    q_sa = q.gather(2, data.actions[:, b:].unsqueeze(2)).squeeze(2).flatten()
+                    mask = data.mask[:, b:].flatten()  # 0 for the padding before an episode's first step
+                    loss = dqn_loss(q_sa, target, args.loss, weights=mask / mask.mean())  # the mean over real steps
+                optimizer.zero_grad()
+                loss.backward()
+                if args.max_grad_norm > 0:
+                    clip_grad_norm(q_network.parameters(), args.max_grad_norm)
+                optimizer.step()
+                run.log_train(loss, q_sa[mask > 0])
+
+            # sync target: a hard copy every target_network_frequency steps
+            if global_step % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+        # log, evaluate, checkpoint
+        run.after_step(global_step + 1, obs, epsilon)
+    run.finish()
+    env.close()
+    eval_env.close()
