@@ -72,19 +72,22 @@ if __name__ == "__main__":
                 f"{m:.1f} +- {s:.1f}" for m, s in zip(r["mean"], r["std"], strict=True)) + " |")
     for side, runs in (("ours", ours), ("official", official)):
         finals = [r["mean"][-1] for r in runs]
-        print(f"{side}: final greedy test mean over seeds {np.mean(finals):.2f} +- {np.std(finals):.2f} ({finals})")
+        measure = "greedy" if side == "ours" else "epsilon 0.1"
+        print(f"{side}: final test mean ({measure}) over seeds {np.mean(finals):.2f} +- {np.std(finals):.2f} "
+              f"({finals})")
     out = RESULTS / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "ours": ours,
                                "official": official}, indent=2) + "\n")
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
-    for runs, label, color in ((ours, args.label, "C0"), (official, "ViZDoom's example", "C1")):
+    for runs, label, color in ((ours, f"{args.label} (greedy)", "C0"),
+                               (official, "ViZDoom's example (epsilon 0.1)", "C1")):
         for i, r in enumerate(runs):
             ax.errorbar(r["steps"], r["mean"], yerr=r["std"], color=color, alpha=0.8, capsize=2,
                         marker="o", linestyle="-" if i == 0 else "--", label=f"{label}, seed {i + 1}")
     ax.set_xlabel("agent steps (12 tics each)")
     ax.set_ylabel("test return, mean +- std over 100 episodes")
-    ax.set_title("VizdoomBasic: greedy test return")
+    ax.set_title("VizdoomBasic: test return, two seeds per side")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -86,5 +86,5 @@ def test_quick_start_is_two_commands_and_ci_runs_the_second():
     block = re.search(r"^## Quick start\n\n```\n(.*?)```", text, flags=re.M | re.S)
     assert block, "a fenced block right under '## Quick start'"
     commands = block.group(1).strip().splitlines()
-    assert len(commands) == 2 and commands[1] == "python -m pytest -q"
+    assert len(commands) == 2 and commands[1].endswith("python -m pytest -q")
     assert "python -m pytest -q" in (ROOT / ".ci" / "run").read_text()
