@@ -54,13 +54,20 @@ def test_a_missing_popgym_is_one_line():
 
 
 @pytest.mark.slow
-def test_the_vector_file_trains_and_resumes_with_a_new_episode(tmp_path, capsys):
-    run_in_process("algos/dqn_cartpole.py", "--env-id", ENV, *CLASSIC_TINY, "--save-buffer", "--output-dir",
+@pytest.mark.parametrize("algo, flags", [("dqn_cartpole", []), ("dqn_cartpole", ["--frame-stack", "4"]),
+                                         ("drqn_cartpole", ["--lstm-size", "8", "--hidden", "16"])],
+                         ids=["dqn", "dqn-stack-4", "drqn"])
+def test_the_vector_files_train_and_resume_with_a_new_episode(tmp_path, capsys, algo, flags):
+    run_in_process(f"algos/{algo}.py", "--env-id", ENV, *CLASSIC_TINY, *flags, "--save-buffer", "--output-dir",
                    str(tmp_path), "--run-name", "a")
     capsys.readouterr()
-    checkpoint = tmp_path / "a" / "checkpoints" / "dqn_cartpole_300_steps.pt"
-    run_in_process("algos/dqn_cartpole.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path),
+    checkpoint = tmp_path / "a" / "checkpoints" / f"{algo}_300_steps.pt"
+    run_in_process(f"algos/{algo}.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path),
                    "--run-name", "b")
     out = capsys.readouterr().out
     assert "this env cannot be restored, a new episode starts" in out
     assert (tmp_path / "b" / "final_model.pt").is_file()
+    # the scripts rebuild the env the model was trained on, frame stack included
+    run_in_process("scripts/q_values.py", "--model", str(tmp_path / "b" / "final_model.pt"),
+                   "--output", str(tmp_path / "q.png"), "--max-steps", "10")
+    assert (tmp_path / "q.png").is_file()
