@@ -1,20 +1,24 @@
 """Learning curves of the task ladder: one panel per task, one line per training file (mean over seeds).
 
     python benchmarks/plot_ladder.py --results ladder_small ladder_lunarlander_dqn ladder_mountaincar \
-        --runs-dir ~/dqn_runs/bench
+        nstep_per_classic --runs-dir ~/dqn_runs/bench
 
 Reads ``benchmarks/results/<name>.json`` (written by ``classic_control.py``), copies each run's
 ``eval.csv`` into ``benchmarks/results/ladder_evals/<run name>.csv`` (small, kept in the repository;
 a later call reads them from there when the run folders are gone) and draws the greedy evaluation
-against steps: the mean over seeds, with a band of +- one standard deviation across seeds.
+against steps: the mean over seeds, with a band of +- one standard deviation across seeds. A run
+evaluated only at its end is one point (its results file's final evaluation when its folder is
+gone); a task where every run is such a point has no panel.
 """
 
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import shlex
 import shutil
+import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
 # dashed reference lines: the exact optimum where we computed it, else the published bar
 REFERENCES = {
     "FrozenLake-v1": (0.744, "optimal: 74.4 % within 100 steps (value iteration)"),
@@ -48,6 +53,18 @@ def run_name(command: str) -> str:
     return words[words.index("--run-name") + 1]
 
 
+def total_steps(command: str) -> int:
+    """--total-timesteps of a run's command, else its training file's default."""
+    words = shlex.split(command)
+    if "--total-timesteps" in words:
+        return int(words[words.index("--total-timesteps") + 1])
+    spec = importlib.util.spec_from_file_location("training_file", ROOT / words[0])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["training_file"] = module  # its dataclass looks itself up there
+    spec.loader.exec_module(module)  # defines Args; the training loop is under __main__
+    return module.Args().total_timesteps
+
+
 def curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
     with path.open() as f:
         rows = list(csv.DictReader(f))
@@ -55,11 +72,13 @@ def curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))  # the training files import dqn_core
     args = tyro.cli(Args)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     kept = RESULTS / "ladder_evals"
     kept.mkdir(exist_ok=True)
@@ -70,26 +89,42 @@ if __name__ == "__main__":
             source = Path(args.runs_dir).expanduser() / folder / "eval.csv"
             if source.is_file():
                 shutil.copyfile(source, kept / f"{folder}.csv")
-            steps, means = curve(kept / f"{folder}.csv")
-            if len(steps) > 1:  # a run evaluated only at its end has no curve
-                curves[run["env_id"]][run["algo"].replace("_cartpole", "")].append((steps, means))
-    tasks = sorted(curves)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
-    for ax, task in zip(axes[0], tasks, strict=True):
+            if (kept / f"{folder}.csv").is_file():
+                steps, means = curve(kept / f"{folder}.csv")
+            else:  # a run evaluated only at its end, whose folder is gone: its final evaluation from the results file
+                steps, means = np.array([total_steps(run["command"])]), np.array([run["mean_return"]])
+            curves[run["env_id"]][run["algo"].replace("_cartpole", "")].append((steps, means))
+    # tasks where no file has a curve (CartPole and Acrobot, evaluated only at the end) are left out
+    tasks = sorted(task for task, by_algo in curves.items() if any(len(s) > 1 for runs in by_algo.values()
+                                                                  for s, _ in runs))
+    algos = sorted({algo for task in tasks for algo in curves[task]})
+    # a fixed look per file, and line styles that differ, so that equal curves (MountainCar's -200s) stay visible
+    looks = {algo: {"color": f"C{i}", "linestyle": ("-", "--", ":", "-.")[i % 4], "marker": "osD^v"[i % 5],
+                    "linewidth": max(1.0, 3.0 - 0.6 * i)} for i, algo in enumerate(algos)}
+    cols = min(3, len(tasks))
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.0 * cols, 3.6 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks, strict=False):
         for algo, runs in sorted(curves[task].items()):
             steps = runs[0][0]
             values = np.array([m for s, m in runs if np.array_equal(s, steps)])
             mean, std = values.mean(0), values.std(0)
-            ax.plot(steps, mean, label=f"{algo} ({len(values)} seeds)")
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+            label = f"{algo} ({len(values)} seeds{', final evaluation only' if len(steps) == 1 else ''})"
+            ax.errorbar(steps, mean, yerr=std if len(steps) == 1 else None, label=label, markersize=4,
+                        capsize=3, zorder=3 if len(steps) == 1 else 2, **looks[algo])
+            if len(steps) > 1:
+                ax.fill_between(steps, mean - std, mean + std, alpha=0.15, color=looks[algo]["color"])
         if task in REFERENCES:
             value, label = REFERENCES[task]
             ax.axhline(value, color="gray", linestyle="--", linewidth=1, label=label)
-            ax.legend(fontsize=7)
+        ax.legend(fontsize=7)
         ax.set_title(task)
-        ax.set_xlabel("steps")
+        ax.set_xlabel("steps (thousands)")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}"))
+        ax.set_ylabel("greedy eval return (mean +- std over seeds)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("greedy eval return")
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.set_visible(False)
     fig.tight_layout()
     fig.savefig(args.output, dpi=110)
     print(f"wrote {args.output} and {kept}/")
