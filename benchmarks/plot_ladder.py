@@ -14,7 +14,6 @@ gone); a task where every run is such a point has no panel.
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import shlex
 import shutil
@@ -58,11 +57,9 @@ def total_steps(command: str) -> int:
     words = shlex.split(command)
     if "--total-timesteps" in words:
         return int(words[words.index("--total-timesteps") + 1])
-    spec = importlib.util.spec_from_file_location("training_file", ROOT / words[0])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["training_file"] = module  # its dataclass looks itself up there
-    spec.loader.exec_module(module)  # defines Args; the training loop is under __main__
-    return module.Args().total_timesteps
+    from sweep import training_args  # scripts/sweep.py reads a training file's Args without running its loop
+
+    return training_args(ROOT / words[0])().total_timesteps
 
 
 def curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +69,7 @@ def curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(ROOT))  # the training files import dqn_core
+    sys.path[:0] = [str(ROOT), str(ROOT / "scripts")]  # the training files import dqn_core
     args = tyro.cli(Args)
     import matplotlib
 
