@@ -21,7 +21,7 @@ import torch
 from dqn_core.envs.atari import make_atari_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import DataEfficientCNN, NatureCNN
+from dqn_core.networks import RainbowDataEfficientCNN, RainbowNatureCNN
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -122,7 +122,7 @@ if __name__ == "__main__":
     eval_env = make_atari_env(args.env_id, seed=args.seed + 10_000, frame_stack=args.frame_stack)
     n_actions = int(env.action_space.n)
 
-    cnn = DataEfficientCNN if args.network == "data-efficient" else NatureCNN
+    cnn = RainbowDataEfficientCNN if args.network == "data-efficient" else RainbowNatureCNN
     q_network = cnn(n_actions, in_channels=args.frame_stack, dueling=True, atoms=args.atoms, v_min=args.v_min,
                     v_max=args.v_max, noisy=True, sigma0=args.noisy_sigma0, device=device)
     head_lr = args.learning_rate * args.head_lr_scale

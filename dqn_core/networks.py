@@ -1,42 +1,43 @@
-"""Q-networks: one output per discrete action, optionally distributional and noisy.
+"""Q-networks: one output per discrete action; plain ones for DQN and its variants, Rainbow's, and DRQN's.
 
-- ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False, ...)``: an MLP for
-  low-dimensional observations (CleanRL's CartPole sizes by default). Input: ``(B, obs_dim)``, or
-  a stack of vectors ``(B, k, n)`` with ``obs_dim = k * n`` (flattened); any dtype, cast to float.
-- ``NatureCNN(n_actions, in_channels=4, dueling=False, ..., frame_size=(84, 84), device="cpu")``: the
-  Nature-DQN torso (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack
-  ``(B, C, H, W)`` as stored by the env and the replay buffer, ``(H, W) = frame_size`` (at least
-  36x36; ``nature_features`` gives the flat size, 3136 for 84x84); ``forward`` casts to float and
-  scales by 1/255 itself. It is built on ``device``; on the CPU its conv weights are stored
-  channels-last, the layout oneDNN computes convolutions in (measured faster there; other devices
-  keep torch's default layout), and the scaled input batch is then written channels-last too.
-- ``MinAtarCNN(n_actions, in_channels, hidden=128, frame_size=(10, 10), ...)``: MinAtar's network (conv 16@3x3
-  stride 1, fc ``hidden``, as the package's own DQN; ``hidden=0``: the conv features feed the output
-  layer, as Dopamine's MinAtar networks). Input: ``(B, k, C, 10, 10)`` cells of 0 and 1, any dtype;
-  the ``k`` stacked frames' channels are read side by side.
-- ``DataEfficientCNN(n_actions, in_channels=4, ...)``: ``NatureCNN`` with data-efficient
-  Rainbow's torso (van Hasselt et al. 2019, for Atari 100k): conv 32@5x5 stride 5, 64@5x5 stride
-  5, then 256 hidden units (576 features for 84x84).
-- ``DuelingHead(in_features, n_actions, hidden=None, atoms=1)``: ``Q = V + A - mean(A)`` (Wang et
-  al. 2016), per atom when distributional. Subtracting the mean advantage makes V identifiable:
-  ``V(s) == Q(s, .).mean()``.
-- ``NoisyLinear(in_features, out_features, sigma0=0.5)``: a linear layer with factorized Gaussian
-  noise (Fortunato et al. 2018): ``w = mu_w + sigma_w * f(eps_out) f(eps_in)^T``,
-  ``b = mu_b + sigma_b * f(eps_out)``, ``f(x) = sign(x) sqrt(|x|)``, with ``mu`` drawn from
-  ``U(-1/sqrt(in), 1/sqrt(in))`` and ``sigma`` set to ``sigma0 / sqrt(in)``. The noise changes only
-  when ``reset_noise()`` is called; in eval mode (``.eval()``) the layer is noise-free, ``w = mu_w``.
-  The noise is a buffer, so checkpoints hold it and resume stays exact. The forward computes
-  ``mu_w x + f(eps_out) * (sigma_w (f(eps_in) * x)) + b``, the same thing without building the noisy
-  weight matrix.
+The plain networks (``dqn_*``, ``double_*``, ``dueling_*``, ``nstep_*``, ``per_*`` files): a torso, then a head
+of linear layers; ``dueling=True`` makes the head a ``DuelingHead``.
 
-The MLP and both CNNs take the same options:
+- ``QNetwork(obs_dim, n_actions, hidden=(120, 84), dueling=False)``: an MLP for low-dimensional observations
+  (CleanRL's CartPole sizes by default). Input: ``(B, obs_dim)``, or a stack of vectors ``(B, k, n)`` with
+  ``obs_dim = k * n`` (flattened); any dtype, cast to float.
+- ``NatureCNN(n_actions, in_channels=4, dueling=False, frame_size=(84, 84), device="cpu")``: the Nature-DQN torso
+  (conv 32@8x8 s4, 64@4x4 s2, 64@3x3 s1, fc 512). Input: the uint8 frame stack ``(B, C, H, W)`` as stored by the
+  env and the replay buffer, ``(H, W) = frame_size`` (at least 36x36; ``nature_features`` gives the flat size,
+  3136 for 84x84), scaled by 1/255 inside. Built on ``device``; on the CPU its conv weights are stored
+  channels-last, the layout oneDNN computes convolutions in (``place_cnn``), and the scaled input is written in
+  that layout too.
+- ``DataEfficientCNN(...)``: ``NatureCNN`` with data-efficient Rainbow's torso (van Hasselt et al. 2019, for
+  Atari 100k): conv 32@5x5 stride 5, 64@5x5 stride 5, then 256 hidden units (576 features for 84x84).
+- ``MinAtarCNN(n_actions, in_channels, hidden=128, frame_size=(10, 10), dueling=False)``: MinAtar's network (conv
+  16@3x3 stride 1, fc ``hidden``, as the package's own DQN; ``hidden=0``: the conv features feed the output layer,
+  as Dopamine's MinAtar networks). Input: ``(B, k, C, 10, 10)`` cells of 0 and 1, any dtype; the ``k`` stacked
+  frames' channels are read side by side.
+- ``DuelingHead(in_features, n_actions, hidden=None, atoms=1)``: ``Q = V + A - mean(A)`` (Wang et al. 2016), per
+  atom when distributional. Subtracting the mean advantage makes V identifiable: ``V(s) == Q(s, .).mean()``.
 
-- ``atoms > 1`` makes them distributional (C51, Bellemare et al. 2017): the head gives ``atoms``
-  logits per action over the support ``linspace(v_min, v_max, atoms)`` (the buffer ``support``);
-  ``log_probs(obs)`` returns their log-softmax ``(B, n_actions, atoms)``, and ``forward`` returns
-  the expected values ``sum_z z p(z)``, so acting and evaluation do not change.
-- ``noisy=True`` puts ``NoisyLinear`` layers (with ``sigma0``) in the head, the fully connected part
-  after the torso; ``reset_noise()`` resamples them all.
+Rainbow's (``rainbow_*`` files): ``RainbowMLP``, ``RainbowNatureCNN``, ``RainbowDataEfficientCNN`` and
+``RainbowMinAtarCNN`` take their plain network's arguments (dueling by default) and ``atoms=51, v_min, v_max,
+noisy=True, sigma0=0.5``; the torso is the plain one, the head is new:
+
+- distributional (C51, Bellemare et al. 2017): the head gives ``atoms`` logits per action over the support
+  ``linspace(v_min, v_max, atoms)`` (the buffer ``support``); ``log_probs(obs)`` returns their log-softmax
+  ``(B, n_actions, atoms)``, and ``forward`` the expected values ``sum_z z p(z)``, so acting and evaluation do
+  not change.
+- noisy: the head's layers are ``NoisyLinear(in_features, out_features, sigma0)``, with factorized Gaussian noise
+  (Fortunato et al. 2018): ``w = mu_w + sigma_w * f(eps_out) f(eps_in)^T``, ``b = mu_b + sigma_b * f(eps_out)``,
+  ``f(x) = sign(x) sqrt(|x|)``, ``mu`` drawn from ``U(-1/sqrt(in), 1/sqrt(in))``, ``sigma`` set to
+  ``sigma0 / sqrt(in)``. The noise changes only when ``reset_noise()`` is called; in eval mode (``.eval()``) the
+  layer is noise-free, ``w = mu_w``. The noise is a buffer, so checkpoints hold it and resume stays exact. The
+  forward computes ``mu_w x + f(eps_out) * (sigma_w (f(eps_in) * x)) + b``, the same thing without building the
+  noisy weight matrix.
+
+DRQN's (``drqn_*`` files):
 
 - ``RecurrentQNetwork(n_actions, obs_shape, encoder="mlp", hidden=(128,), lstm_size=128, ...)``: DRQN
   (Hausknecht & Stone 2015): an encoder (an MLP over the flattened observation, or the Nature torso
@@ -46,8 +47,8 @@ The MLP and both CNNs take the same options:
   episode's start). ``step(obs, state)`` is one step ``(B, *obs_shape)``; ``initial_state(batch)``
   is zeros; ``forward(obs)`` is one step from zeros (what a stateless caller gets).
   ``recurrent = True`` tells ``dqn_core.evaluation`` to carry the state between steps.
-  ``HiddenState(network)`` is that state for a training loop, with ``reset()`` and a state dict (a
-  checkpoint part, so resume continues mid-episode with the same memory).
+  ``HiddenState(network)`` is the LSTM state a training loop carries (``h``, ``c``; not replay memory), with
+  ``reset()`` and a state dict (a checkpoint part, so resume continues mid-episode with the same state).
 
 Every network's last layer (``OutputLinear``, ``NoisyOutputLinear``) computes in fp32 even under
 bf16 autocast (``--bf16``): bf16 keeps 8 bits of mantissa, which would leave Q-values near -100
@@ -55,8 +56,8 @@ bf16 autocast (``--bf16``): bf16 keeps 8 bits of mantissa, which would leave Q-v
 exactly ``nn.Linear`` / ``NoisyLinear``, with the same parameter names.
 
 All carry their kind and constructor arguments in ``self.config`` (``{"kind": "mlp", ...}`` or
-``{"kind": "nature_cnn", ...}``; the distributional and noisy options appear only when used), so
-checkpoints say which architecture they hold; ``build_q_network(config, device)`` makes a fresh
+``{"kind": "nature_cnn", ...}``; Rainbow's add ``atoms``, ``v_min``, ``v_max`` and, when noisy, ``noisy`` and
+``sigma0``), so checkpoints say which architecture they hold; ``build_q_network(config, device)`` makes a fresh
 network from such a config.
 """
 
@@ -158,82 +159,35 @@ class DuelingHead(nn.Module):
         return out.squeeze(-1) if self.atoms == 1 else out
 
 
-class _QValues(nn.Module):
-    """What both networks share: the head's output as Q-values, or as a distribution over a support."""
+class QNetwork(nn.Module):
+    """MLP Q-network for vector observations: ReLU layers of the ``hidden`` sizes, then one Q-value per action."""
 
-    head: nn.Module
-    n_actions: int
-    atoms: int
-
-    def _options(self, n_actions: int, atoms: int, v_min: float, v_max: float, noisy: bool, sigma0: float,
-                 config: dict[str, Any]) -> Linear:
-        if atoms < 1 or (atoms > 1 and not v_min < v_max):
-            raise ValueError(f"a distributional network needs atoms >= 1 and v_min < v_max, got {atoms}, "
-                             f"{v_min}, {v_max}")
-        self.n_actions, self.atoms = n_actions, atoms
-        if atoms > 1:
-            config.update(atoms=atoms, v_min=v_min, v_max=v_max)
-            self.register_buffer("support", torch.linspace(v_min, v_max, atoms))
-        if noisy:
-            config.update(noisy=True, sigma0=sigma0)
-        return _linear(noisy, sigma0)
-
-    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
-
-    def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
-        """Log-probabilities over the support, ``(B, n_actions, atoms)`` (distributional networks only)."""
-        logits = self._logits(obs).view(-1, self.n_actions, self.atoms)
-        return F.log_softmax(logits.float(), dim=-1)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.atoms == 1:
-            return self._logits(obs)
-        return (self.log_probs(obs).exp() * self.support).sum(dim=-1)
-
-    def reset_noise(self) -> None:
-        for module in self.modules():
-            if isinstance(module, NoisyLinear):
-                module.reset_noise()
-
-
-class QNetwork(_QValues):
-    """MLP Q-network for vector observations."""
-
-    def __init__(
-        self,
-        obs_dim: int,
-        n_actions: int,
-        hidden: Sequence[int] = (120, 84),
-        dueling: bool = False,
-        atoms: int = 1,
-        v_min: float = -10.0,
-        v_max: float = 10.0,
-        noisy: bool = False,
-        sigma0: float = 0.5,
-    ):
+    def __init__(self, obs_dim: int, n_actions: int, hidden: Sequence[int] = (120, 84), dueling: bool = False):
         super().__init__()
+        self.n_actions = n_actions
         self.config = {"kind": "mlp", "obs_dim": obs_dim, "n_actions": n_actions, "hidden": list(hidden),
                        "dueling": dueling}
-        linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
         self.torso = nn.Sequential(*layers)
-        self.head = DuelingHead(width, n_actions, atoms=atoms, linear=linear) if dueling \
-            else linear(width, n_actions * atoms, output=True)
+        self.head = DuelingHead(width, n_actions) if dueling else OutputLinear(width, n_actions)
+        self.head_sizes = (width, None)  # (features, hidden units) of the head, for its Rainbow version
 
-    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.torso(obs.float().flatten(1)))  # (B, obs_dim), or a stack (B, k, n) read as k * n
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.torso(obs.float().flatten(1))  # (B, obs_dim), or a stack (B, k, n) read as k * n
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(obs))
 
 
 def scaled_pixels(obs: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
     """uint8 pixels as float32 in [0, 1]: the numbers of ``obs.float() / 255``, divided in place in a fresh copy.
 
     It saves the second batch-sized tensor of the out-of-place division: a batch-32 Nature-CNN update took 17.44
-    instead of 18.50 ms here (benchmarks/pixel_scaling.py). The input is never modified. ``channels_last`` writes
+    instead of 18.50 ms here (experiments/pixel_scaling.py). The input is never modified. ``channels_last`` writes
     the copy of a ``(B, C, H, W)`` batch in NHWC order: a convolution with channels-last weights would otherwise
     make that reordered copy itself, every call (the same values either way)."""
     if channels_last and obs.dim() == 4:
@@ -264,20 +218,36 @@ def nature_features(frame_size: tuple[int, int] | list[int]) -> int:
     return conv_features(frame_size, NATURE_CONVS, "Nature CNN")
 
 
-class NatureCNN(_QValues):
+def place_cnn(network: nn.Module, device: str | torch.device) -> None:
+    """Moves a CNN to ``device``; on the CPU its conv weights are then stored channels-last (NHWC), the layout
+    oneDNN computes convolutions in: a batch-32 fp32 update takes ~26 % less time (experiments/update_time.py).
+    The values are unchanged."""
+    network.to(device)
+    if torch.device(device).type == "cpu":
+        network.to(memory_format=torch.channels_last)
+
+
+def pixels_for(torso: nn.Sequential, obs: torch.Tensor) -> torch.Tensor:
+    """A uint8 frame stack as the torso's input: scaled to [0, 1], in the layout of its first conv's weights; a stack
+    of color frames ``(B, k, 3, H, W)`` is read as ``3k`` channels."""
+    if obs.dim() == 5:
+        obs = obs.flatten(1, 2)
+    return scaled_pixels(obs, channels_last=torso[0].weight.is_contiguous(memory_format=torch.channels_last))
+
+
+class NatureCNN(nn.Module):
     """Nature-DQN convolutional Q-network for stacks of uint8 frames, 84x84 unless ``frame_size`` says."""
 
     kind, label, convs, hidden = "nature_cnn", "Nature CNN", NATURE_CONVS, 512
 
-    def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False, atoms: int = 1,
-                 v_min: float = -10.0, v_max: float = 10.0, noisy: bool = False, sigma0: float = 0.5,
+    def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False,
                  frame_size: tuple[int, int] | list[int] = (84, 84), device: str | torch.device = "cpu"):
         super().__init__()
+        self.n_actions = n_actions
         features = conv_features(frame_size, self.convs, self.label)
         self.config = {"kind": self.kind, "n_actions": n_actions, "in_channels": in_channels, "dueling": dueling}
         if tuple(frame_size) != (84, 84):  # only then: model files of 84x84 networks stay as they were
             self.config["frame_size"] = [int(frame_size[0]), int(frame_size[1])]
-        linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         layers: list[nn.Module] = []
         for channels, kernel, stride in self.convs:  # Nature: 32@8x8 s4, 64@4x4 s2, 64@3x3 s1
             layers += [nn.Conv2d(in_channels, channels, kernel_size=kernel, stride=stride), nn.ReLU()]
@@ -285,21 +255,17 @@ class NatureCNN(_QValues):
         self.torso = nn.Sequential(*layers, nn.Flatten())
         # Nature: 84 -> 20 -> 9 -> 7 spatially, so the flat feature size is 64 * 7 * 7 = 3136.
         if dueling:
-            self.head: nn.Module = DuelingHead(features, n_actions, hidden=self.hidden, atoms=atoms, linear=linear)
+            self.head: nn.Module = DuelingHead(features, n_actions, hidden=self.hidden)
         else:
-            self.head = nn.Sequential(linear(features, self.hidden), nn.ReLU(),
-                                      linear(self.hidden, n_actions * atoms, output=True))
-        self.to(device)
-        if torch.device(device).type == "cpu":
-            # Conv weights in channels-last (NHWC) layout, the one oneDNN computes in on CPU: a batch-32 fp32
-            # update takes ~26 % less time (benchmarks/update_time.py). The values are unchanged.
-            self.to(memory_format=torch.channels_last)
+            self.head = nn.Sequential(nn.Linear(features, self.hidden), nn.ReLU(), OutputLinear(self.hidden, n_actions))
+        self.head_sizes = (features, self.hidden)
+        place_cnn(self, device)
 
-    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
-        if obs.dim() == 5:  # a stack of color frames (B, k, 3, H, W) is read as 3k channels
-            obs = obs.flatten(1, 2)
-        channels_last = self.torso[0].weight.is_contiguous(memory_format=torch.channels_last)
-        return self.head(self.torso(scaled_pixels(obs, channels_last)))
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.torso(pixels_for(self.torso, obs))  # uint8 (B, C, H, W), scaled by 1/255
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(obs))
 
 
 class DataEfficientCNN(NatureCNN):
@@ -311,30 +277,112 @@ class DataEfficientCNN(NatureCNN):
     kind, label, convs, hidden = "data_efficient_cnn", "DataEfficientCNN", ((32, 5, 5), (64, 5, 5)), 256
 
 
-class MinAtarCNN(_QValues):
+class MinAtarCNN(nn.Module):
     """MinAtar's Q-network (Young & Tian 2019): one conv 16@3x3 stride 1 over the 10x10 grid, a hidden layer, Q."""
 
     def __init__(self, n_actions: int, in_channels: int, hidden: int = 128,
-                 frame_size: tuple[int, int] | list[int] = (10, 10), dueling: bool = False, atoms: int = 1,
-                 v_min: float = -10.0, v_max: float = 10.0, noisy: bool = False, sigma0: float = 0.5):
+                 frame_size: tuple[int, int] | list[int] = (10, 10), dueling: bool = False):
         super().__init__()
+        self.n_actions = n_actions
         height, width = (int(x) for x in frame_size)
         self.config = {"kind": "minatar_cnn", "n_actions": n_actions, "in_channels": in_channels, "hidden": hidden,
                        "frame_size": [height, width], "dueling": dueling}
-        linear = self._options(n_actions, atoms, v_min, v_max, noisy, sigma0, self.config)
         features = conv_features((height, width), ((16, 3, 1),), "MinAtarCNN")  # no padding: 10x10 -> 8x8
         self.torso = nn.Sequential(nn.Conv2d(in_channels, 16, kernel_size=3, stride=1), nn.ReLU(), nn.Flatten())
         if dueling:
-            self.head: nn.Module = DuelingHead(features, n_actions, hidden=hidden or None, atoms=atoms, linear=linear)
+            self.head: nn.Module = DuelingHead(features, n_actions, hidden=hidden or None)
         elif hidden:
-            self.head = nn.Sequential(linear(features, hidden), nn.ReLU(),
-                                      linear(hidden, n_actions * atoms, output=True))
+            self.head = nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), OutputLinear(hidden, n_actions))
         else:  # Dopamine's MinAtar networks: the conv features straight into the output layer
-            self.head = linear(features, n_actions * atoms, output=True)
+            self.head = OutputLinear(features, n_actions)
+        self.head_sizes = (features, hidden or None)
 
-    def _logits(self, obs: torch.Tensor) -> torch.Tensor:
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
         # (B, k, C, 10, 10) 0/1 cells: the k stacked frames' channels side by side, no scaling
-        return self.head(self.torso(obs.flatten(1, 2).float()))
+        return self.torso(obs.flatten(1, 2).float())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(obs))
+
+
+class _Rainbow:
+    """Rainbow's head in place of a plain network's: distributional (C51) and noisy, dueling if the network is.
+
+    The subclasses below build the plain network, then call ``_rainbow``; the torso and its input stay the plain
+    network's. ``forward`` is the expected value of each action's distribution, so acting is unchanged."""
+
+    head: nn.Module
+    n_actions: int
+    config: dict[str, Any]
+    head_sizes: tuple[int, int | None]
+    features: Callable[[torch.Tensor], torch.Tensor]
+
+    def _rainbow(self, atoms: int, v_min: float, v_max: float, noisy: bool, sigma0: float) -> None:
+        if atoms < 2 or not v_min < v_max:
+            raise ValueError(f"a distributional network needs atoms >= 2 and v_min < v_max, got {atoms}, "
+                             f"{v_min}, {v_max}")
+        self.atoms = atoms
+        self.config.update(atoms=atoms, v_min=v_min, v_max=v_max)
+        if noisy:
+            self.config.update(noisy=True, sigma0=sigma0)
+        linear = _linear(noisy, sigma0)
+        features, hidden = self.head_sizes
+        device = next(self.head.parameters()).device
+        if self.config["dueling"]:
+            head: nn.Module = DuelingHead(features, self.n_actions, hidden=hidden, atoms=atoms, linear=linear)
+        elif hidden:
+            head = nn.Sequential(linear(features, hidden), nn.ReLU(),
+                                 linear(hidden, self.n_actions * atoms, output=True))
+        else:
+            head = linear(features, self.n_actions * atoms, output=True)
+        self.head = head.to(device)
+        self.register_buffer("support", torch.linspace(v_min, v_max, atoms, device=device))  # type: ignore[attr-defined]
+
+    def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
+        """Log-probabilities over the support, ``(B, n_actions, atoms)``."""
+        logits = self.head(self.features(obs)).view(-1, self.n_actions, self.atoms)
+        return F.log_softmax(logits.float(), dim=-1)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (self.log_probs(obs).exp() * self.support).sum(dim=-1)
+
+    def reset_noise(self) -> None:
+        for module in self.modules():  # type: ignore[attr-defined]
+            if isinstance(module, NoisyLinear):
+                module.reset_noise()
+
+
+class RainbowMLP(_Rainbow, QNetwork):
+    """``QNetwork`` with Rainbow's head."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: Sequence[int] = (120, 84), dueling: bool = True,
+                 atoms: int = 51, v_min: float = -10.0, v_max: float = 10.0, noisy: bool = True, sigma0: float = 0.5):
+        super().__init__(obs_dim, n_actions, hidden=hidden, dueling=dueling)
+        self._rainbow(atoms, v_min, v_max, noisy, sigma0)
+
+
+class RainbowNatureCNN(_Rainbow, NatureCNN):
+    """``NatureCNN`` with Rainbow's head."""
+
+    def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = True, atoms: int = 51,
+                 v_min: float = -10.0, v_max: float = 10.0, noisy: bool = True, sigma0: float = 0.5,
+                 frame_size: tuple[int, int] | list[int] = (84, 84), device: str | torch.device = "cpu"):
+        super().__init__(n_actions, in_channels=in_channels, dueling=dueling, frame_size=frame_size, device=device)
+        self._rainbow(atoms, v_min, v_max, noisy, sigma0)
+
+
+class RainbowDataEfficientCNN(RainbowNatureCNN, DataEfficientCNN):
+    """``DataEfficientCNN`` with Rainbow's head (the Nature version's arguments, the data-efficient torso)."""
+
+
+class RainbowMinAtarCNN(_Rainbow, MinAtarCNN):
+    """``MinAtarCNN`` with Rainbow's head."""
+
+    def __init__(self, n_actions: int, in_channels: int, hidden: int = 128,
+                 frame_size: tuple[int, int] | list[int] = (10, 10), dueling: bool = True, atoms: int = 51,
+                 v_min: float = -10.0, v_max: float = 10.0, noisy: bool = True, sigma0: float = 0.5):
+        super().__init__(n_actions, in_channels, hidden=hidden, frame_size=frame_size, dueling=dueling)
+        self._rainbow(atoms, v_min, v_max, noisy, sigma0)
 
 
 def _lstm_cell_names(module: nn.Module, state_dict: dict, prefix: str, *args: Any) -> None:
@@ -434,6 +482,8 @@ class HiddenState:
 
 NETWORKS = {"mlp": QNetwork, "nature_cnn": NatureCNN, "data_efficient_cnn": DataEfficientCNN, "minatar_cnn": MinAtarCNN,
             "recurrent": RecurrentQNetwork}
+RAINBOW = {"mlp": RainbowMLP, "nature_cnn": RainbowNatureCNN, "data_efficient_cnn": RainbowDataEfficientCNN,
+           "minatar_cnn": RainbowMinAtarCNN}  # a config with atoms is one of these
 
 
 PIXEL_CNNS = ("nature_cnn", "data_efficient_cnn")  # the kinds that read uint8 pixel frames
@@ -469,6 +519,7 @@ def build_q_network(config: dict, device: str | torch.device = "cpu") -> nn.Modu
         raise ValueError(f"unknown network kind {kind!r} (known: {', '.join(NETWORKS)}); "
                          "the file was written by another version of dqn")
     args = {k: v for k, v in config.items() if k != "kind"}
+    network = RAINBOW[kind] if "atoms" in config and kind in RAINBOW else NETWORKS[kind]
     if kind in (*PIXEL_CNNS, "recurrent"):
-        return NETWORKS[kind](**args, device=device)
-    return NETWORKS[kind](**args).to(device)
+        return network(**args, device=device)
+    return network(**args).to(device)

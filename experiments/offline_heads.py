@@ -50,7 +50,7 @@ from dead_units import relu_report  # noqa: E402
 
 from dqn_core.checkpoint import load_checkpoint  # noqa: E402
 from dqn_core.experiment import _numpy  # noqa: E402
-from dqn_core.networks import NatureCNN  # noqa: E402
+from dqn_core.networks import NatureCNN, RainbowNatureCNN  # noqa: E402
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
 from dqn_core.run import clip_grad_norm  # noqa: E402
 from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
@@ -94,7 +94,7 @@ def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args
     if scalar:
         net = NatureCNN(n_actions, dueling=dueling)
     else:
-        net = NatureCNN(n_actions, dueling=dueling, atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+        net = RainbowNatureCNN(n_actions, dueling=dueling, atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
     if dueling and args.advantage_scale != 1.0:
         with torch.no_grad():
             for p in net.head.advantage[-1].parameters():

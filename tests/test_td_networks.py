@@ -18,6 +18,10 @@ from dqn_core.networks import (
     NatureCNN,
     NoisyLinear,
     QNetwork,
+    RainbowDataEfficientCNN,
+    RainbowMinAtarCNN,
+    RainbowMLP,
+    RainbowNatureCNN,
     build_q_network,
     describe,
     scaled_pixels,
@@ -179,7 +183,7 @@ def test_network_configs_name_their_kind_and_rebuild():
 
 
 def test_the_data_efficient_network_is_the_papers_layers_on_the_nature_path():
-    net = DataEfficientCNN(6, noisy=True, sigma0=0.1, dueling=True, atoms=51)
+    net = RainbowDataEfficientCNN(6, noisy=True, sigma0=0.1, dueling=True, atoms=51)
     convs = [m for m in net.torso if isinstance(m, torch.nn.Conv2d)]
     assert [(c.out_channels, c.kernel_size, c.stride) for c in convs] == [(32, (5, 5), (5, 5)), (64, (5, 5), (5, 5))]
     assert net.head.value[0].in_features == 576 and net.head.value[0].out_features == 256  # 84 -> 16 -> 3: 64 * 3 * 3
@@ -345,17 +349,17 @@ def test_noisy_linear_resamples_its_noise_and_is_noise_free_in_eval_mode():
 @pytest.mark.parametrize("dueling", [False, True])
 def test_distributional_noisy_networks(dueling):
     torch.manual_seed(0)
-    for net, obs in ((NatureCNN(6, dueling=dueling, atoms=51, noisy=True), torch.randint(0, 256, (2, 4, 84, 84),
-                                                                                          dtype=torch.uint8)),
-                     (MinAtarCNN(6, 4, dueling=dueling, atoms=51, v_max=100, noisy=True),
+    for net, obs in ((RainbowNatureCNN(6, dueling=dueling, atoms=51), torch.randint(0, 256, (2, 4, 84, 84),
+                                                                                     dtype=torch.uint8)),
+                     (RainbowMinAtarCNN(6, 4, dueling=dueling, atoms=51, v_max=100),
                       torch.randint(0, 2, (2, 1, 4, 10, 10), dtype=torch.uint8)),
-                     (QNetwork(4, 2, dueling=dueling, atoms=11, v_min=-5, v_max=5, noisy=True), torch.randn(2, 4))):
+                     (RainbowMLP(4, 2, dueling=dueling, atoms=11, v_min=-5, v_max=5), torch.randn(2, 4))):
         log_probs = net.log_probs(obs)
         assert log_probs.shape == (2, net.n_actions, net.atoms)
         torch.testing.assert_close(log_probs.exp().sum(-1), torch.ones(2, net.n_actions))
         torch.testing.assert_close(net(obs), (log_probs.exp() * net.support).sum(-1))  # Q = E[z]
         again = build_q_network(net.config)
-        assert again.config == net.config and again.config["noisy"] and again.atoms == net.atoms
+        assert type(again) is type(net) and again.config == net.config and again.config["noisy"]
         before = net(obs)
         net.reset_noise()
         assert not torch.allclose(net(obs), before)
@@ -401,8 +405,7 @@ def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
     elif kind == "recurrent":
         net, obs = RecurrentQNetwork(3, (4,)), torch.randn(8, 4) * 50
     else:
-        net = NatureCNN(3, dueling=kind == "cnn_rainbow", atoms=11 if kind == "cnn_rainbow" else 1,
-                        noisy=kind == "cnn_rainbow")
+        net = RainbowNatureCNN(3, atoms=11) if kind == "cnn_rainbow" else NatureCNN(3)
         obs = torch.randint(0, 256, (8, 4, 84, 84), dtype=torch.uint8)
     outputs = [m for m in net.modules() if isinstance(m, (OutputLinear, NoisyOutputLinear))]
     assert len(outputs) == (2 if "dueling" in kind or kind == "cnn_rainbow" else 1)
@@ -449,8 +452,8 @@ def test_the_c51_update_learns_a_return_distribution_that_follows_a_cue():
     coin flip's two spikes, the cue's one spike, and stage 0's shrunk copy of stage 1's best action."""
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
-    net = QNetwork(2, 2, hidden=(32,), dueling=True, atoms=21, v_min=-2.0, v_max=2.0)  # atoms 0.2 apart
-    target_net = QNetwork(2, 2, hidden=(32,), dueling=True, atoms=21, v_min=-2.0, v_max=2.0)
+    net = RainbowMLP(2, 2, hidden=(32,), atoms=21, v_min=-2.0, v_max=2.0, noisy=False)  # atoms 0.2 apart
+    target_net = RainbowMLP(2, 2, hidden=(32,), atoms=21, v_min=-2.0, v_max=2.0, noisy=False)
     target_net.load_state_dict(net.state_dict())
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-2)
     batch = torch.arange(64)
@@ -491,9 +494,29 @@ def test_rainbow_head_lr_scale_gives_the_fully_connected_head_its_own_rate(tmp_p
     run_in_process("algos/rainbow_atari.py", *ATARI_TINY, "--head-lr-scale", "0.25", "--output-dir", str(tmp_path),
                    "--run-name", "r")
     optimizer = load_checkpoint(tmp_path / "r" / "checkpoints" / "rainbow_atari_240_steps.pt")["parts"]["optimizer"]
-    net = NatureCNN(6, dueling=True, atoms=51, noisy=True)
+    net = RainbowNatureCNN(6)
     torso, head = len(list(net.torso.parameters())), len(list(net.head.parameters()))
     groups = optimizer["param_groups"]
     assert [g["lr"] for g in groups] == [6.25e-5, 6.25e-5 * 0.25]
     assert [g["params"] for g in groups] == [list(range(torso)), list(range(torso, torso + head))]
     assert torso + head == len(list(net.parameters())) and len(optimizer["state"]) == torso + head
+
+
+@pytest.mark.parametrize("plain, rainbow, obs", [
+    (lambda: QNetwork(4, 2, hidden=(8,)), lambda: RainbowMLP(4, 2, hidden=(8,)), torch.randn(3, 4)),
+    (lambda: NatureCNN(6), lambda: RainbowNatureCNN(6), torch.randint(0, 256, (3, 4, 84, 84), dtype=torch.uint8)),
+    (lambda: DataEfficientCNN(6), lambda: RainbowDataEfficientCNN(6),
+     torch.randint(0, 256, (3, 4, 84, 84), dtype=torch.uint8)),
+    (lambda: MinAtarCNN(5, 4), lambda: RainbowMinAtarCNN(5, 4), torch.randint(0, 2, (3, 1, 4, 10, 10))),
+])
+def test_rainbow_networks_are_the_plain_torso_under_a_new_head(plain, rainbow, obs):
+    torch.manual_seed(0)
+    base = plain()
+    torch.manual_seed(0)
+    net = rainbow()
+    assert not any(isinstance(m, NoisyLinear) for m in base.modules()) and not hasattr(base, "support")
+    torch.testing.assert_close(net.features(obs), base.features(obs), rtol=0, atol=0)  # same layers, same init
+    assert isinstance(build_q_network(net.config), type(net)) and isinstance(build_q_network(base.config), type(base))
+    assert net(obs).shape == base(obs).shape == (3, base.n_actions)
+    with pytest.raises(TypeError):
+        type(base)(*([4, 2] if isinstance(base, QNetwork) else [6, 4]), atoms=51)  # no C51 option on the plain path
