@@ -120,12 +120,12 @@ if __name__ == "__main__":
                            device=device, seed=args.seed)
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
-    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
-             "rng": rng, "env": env, "buffer": rb}
+    checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+                        "rng": rng, "env": env, "buffer": rb}
     # summarize: each evaluation's achievement success rates also give its Crafter score
-    run = Experiment(args, ALGO, saved, eval_env, device, summarize=summarize)
+    experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device, summarize=summarize)
     # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
-    start_step, obs, learning_starts = run.begin()
+    start_step, obs, learning_starts = experiment.begin()
 
     for global_step in range(start_step, args.total_timesteps):
         # act: epsilon-greedy on the online network
@@ -139,7 +139,7 @@ if __name__ == "__main__":
         # step and store; death is terminated=True, the 10k-step limit truncated=True
         next_obs, reward, terminated, truncated, info = env.step(action)
         rb.add(obs, next_obs, action, reward, terminated, truncated)
-        run.log_episode(global_step, info)  # info["episode"] carries the episode's achievements
+        experiment.log_episode(global_step, info)  # info["episode"] carries the episode's achievements
         obs = next_obs
         if terminated or truncated:
             obs, _ = env.reset()
@@ -159,18 +159,18 @@ if __name__ == "__main__":
                 if args.max_grad_norm > 0:
                     clip_grad_norm(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
-                run.log_train(loss, q_sa)
+                experiment.log_train(loss, q_sa)
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:
                 target_network.load_state_dict(q_network.state_dict())
 
         # log, evaluate, checkpoint
-        run.after_step(global_step + 1, obs, epsilon)
-    run.finish()
+        experiment.after_step(global_step + 1, obs, epsilon)
+    experiment.finish()
     # the paper's number: success rates over every training episode of the run, and their score
-    summary = training_summary(run.training_extras(), run.extras_episodes)
+    summary = training_summary(experiment.training_extras(), experiment.extras_episodes)
     if summary:
-        run.log.message(summary)
+        experiment.log.message(summary)
     env.close()
     eval_env.close()

@@ -123,23 +123,23 @@ if __name__ == "__main__":
 
     rb = SequenceReplayBuffer(args.buffer_size, obs_shape, np.uint8, length=args.sequence_length, burn_in=args.burn_in,
                               gamma=args.gamma, device=device, seed=args.seed)
-    memory = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
+    lstm_state = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
-    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
-             "rng": rng, "env": env, "buffer": rb, "memory": memory}
-    run = Experiment(args, ALGO, saved, eval_env, device)
+    checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+                        "rng": rng, "env": env, "buffer": rb, "lstm_state": lstm_state}
+    experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device)
     # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
-    start_step, obs, learning_starts = run.begin()
-    if not run.env_restored:
-        memory.reset()  # a new episode starts with an empty memory
+    start_step, obs, learning_starts = experiment.begin()
+    if not experiment.env_restored:
+        lstm_state.reset()  # a new episode starts from the zero LSTM state
 
     for global_step in range(start_step, args.total_timesteps):
-        # act: epsilon-greedy on the online network; the memory takes in every view, also before a random action
+        # act: epsilon-greedy on the online network; the LSTM state takes in every view, also before a random action
         epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
                                   args.exploration_fraction * args.total_timesteps, global_step)
         with torch.no_grad():
-            q_values, memory.value = q_network.step(torch.from_numpy(obs).to(device).unsqueeze(0), memory.value)
+            q_values, lstm_state.value = q_network.step(torch.from_numpy(obs).to(device).unsqueeze(0), lstm_state.value)
         if rng.random() < epsilon:
             action = int(rng.integers(n_actions))
         else:
@@ -148,11 +148,11 @@ if __name__ == "__main__":
         # step and store; MiniGrid's step limit is a truncation, reaching an object a termination
         next_obs, reward, terminated, truncated, info = env.step(action)
         rb.add(obs, next_obs, action, reward, terminated, truncated)
-        run.log_episode(global_step, info)  # info["episode"]["success"]: 1 if the right object was reached
+        experiment.log_episode(global_step, info)  # info["episode"]["success"]: 1 if the right object was reached
         obs = next_obs
         if terminated or truncated:
             obs, _ = env.reset()
-            memory.reset()  # a new episode: nothing to remember yet
+            lstm_state.reset()  # a new episode: nothing to remember yet
 
         # train: one TD step over a batch of windows every train_frequency env steps
         if global_step >= learning_starts:
@@ -176,14 +176,14 @@ if __name__ == "__main__":
                 if args.max_grad_norm > 0:
                     clip_grad_norm(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
-                run.log_train(loss, q_sa[mask > 0])
+                experiment.log_train(loss, q_sa[mask > 0])
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:
                 target_network.load_state_dict(q_network.state_dict())
 
         # log, evaluate, checkpoint
-        run.after_step(global_step + 1, obs, epsilon)
-    run.finish()
+        experiment.after_step(global_step + 1, obs, epsilon)
+    experiment.finish()
     env.close()
     eval_env.close()

@@ -118,11 +118,11 @@ if __name__ == "__main__":
                                       eps=args.per_eps, device=device, seed=args.seed)
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
-    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
-             "rng": rng, "env": env, "buffer": rb}
-    run = Experiment(args, ALGO, saved, eval_env, device)
+    checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+                        "rng": rng, "env": env, "buffer": rb}
+    experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device)
     # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
-    start_step, obs, learning_starts = run.begin()
+    start_step, obs, learning_starts = experiment.begin()
 
     for global_step in range(start_step, args.total_timesteps):
         # act: epsilon-greedy on the online network
@@ -136,7 +136,7 @@ if __name__ == "__main__":
         # step and store; a life loss is terminated=True, but only a game over carries info["episode"]
         next_obs, reward, terminated, truncated, info = env.step(action)
         rb.add(obs, next_obs, action, reward, terminated, truncated)
-        run.log_episode(global_step, info)
+        experiment.log_episode(global_step, info)
         obs = next_obs
         if terminated or truncated:
             obs, _ = env.reset()
@@ -158,14 +158,14 @@ if __name__ == "__main__":
                 if args.max_grad_norm > 0:
                     clip_grad_norm(q_network.parameters(), args.max_grad_norm)
                 optimizer.step()
-                run.log_train(loss, q_sa)
+                experiment.log_train(loss, q_sa)
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:
                 target_network.load_state_dict(q_network.state_dict())
 
         # log, evaluate, checkpoint
-        run.after_step(global_step + 1, obs, epsilon)
-    run.finish()
+        experiment.after_step(global_step + 1, obs, epsilon)
+    experiment.finish()
     env.close()
     eval_env.close()

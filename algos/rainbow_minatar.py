@@ -141,11 +141,11 @@ if __name__ == "__main__":
                                       device=device, seed=args.seed)
 
     # What a checkpoint holds; the noise of the noisy layers is part of each network's state.
-    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
-             "rng": rng, "env": env, "buffer": rb}
-    run = Experiment(args, ALGO, saved, eval_env, device)
+    checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+                        "rng": rng, "env": env, "buffer": rb}
+    experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device)
     # 0 or --resume's step; the episode in progress if the env was restored, else a new one; when learning starts
-    start_step, obs, learning_starts = run.begin()
+    start_step, obs, learning_starts = experiment.begin()
     batch = torch.arange(args.batch_size, device=device)
 
     for global_step in range(start_step, args.total_timesteps):
@@ -161,7 +161,7 @@ if __name__ == "__main__":
         # step and store; the game's end is terminated=True, --max-episode-steps truncated=True
         next_obs, reward, terminated, truncated, info = env.step(action)
         rb.add(obs, next_obs, action, reward, terminated, truncated)
-        run.log_episode(global_step, info)
+        experiment.log_episode(global_step, info)
         obs = next_obs
         if terminated or truncated:
             obs, _ = env.reset()
@@ -186,14 +186,14 @@ if __name__ == "__main__":
                 optimizer.step()
                 q_network.reset_noise()  # fresh noise for the next steps of acting and the next update
                 target_network.reset_noise()
-                run.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1))
+                experiment.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1))
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:
                 target_network.load_state_dict(q_network.state_dict())
 
         # log, evaluate, checkpoint
-        run.after_step(global_step + 1, obs, epsilon)
-    run.finish()
+        experiment.after_step(global_step + 1, obs, epsilon)
+    experiment.finish()
     env.close()
     eval_env.close()

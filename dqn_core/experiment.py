@@ -1,17 +1,17 @@
 """Everything a long run needs around the DQN loop, called from each training file in a few lines.
 
-    saved = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
-             "rng": rng, "env": env, "buffer": rb}   # what a checkpoint holds, named in the file
-    run = Experiment(args, ALGO, saved, eval_env, device)
-    start_step, obs, learning_starts = run.begin()  # --resume's step (or 0), the first obs, when learning starts
+    checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
+                        "rng": rng, "env": env, "buffer": rb}   # what a checkpoint holds, named in the file
+    experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device)
+    start_step, obs, learning_starts = experiment.begin()  # --resume's step (or 0), the first obs, learning's start
     for global_step in range(start_step, args.total_timesteps):
-        ...                                         # act, step, store, train, sync target
-        run.log_episode(global_step, info)          # full-game returns from info["episode"]
-        run.log_train(loss, q_sa)                   # after each update (no GPU sync here)
-        run.after_step(global_step + 1, obs, epsilon)  # losses, divergence check, eval, checkpoints
-    run.finish()                                    # final eval, final model
+        ...                                                # act, step, store, train, sync target
+        experiment.log_episode(global_step, info)          # full-game returns from info["episode"]
+        experiment.log_train(loss, q_sa)                   # after each update (no GPU sync here)
+        experiment.after_step(global_step + 1, obs, epsilon)  # losses, divergence check, eval, checkpoints
+    experiment.finish()                                    # final eval, final model
 
-**The parts.** ``saved`` maps names to the objects whose state a checkpoint holds. A part is an
+**The parts.** ``checkpoint_parts`` maps names to the objects whose state a checkpoint holds. A part is an
 object with ``state_dict()`` / ``load_state_dict()`` (networks, optimizers, buffers, anything a
 variant adds: a schedule, a priority tree), a ``numpy.random.Generator``, or a gymnasium env
 (``dqn_core.env_state``). Three names have a role: ``"q_network"`` is the network evaluated and

@@ -219,12 +219,12 @@ def test_a_model_file_from_the_lstm_cell_network_still_loads():
 
 def test_hidden_state_is_a_checkpoint_part(tmp_path):
     net = RecurrentQNetwork(3, (4,), hidden=(8,), lstm_size=5)
-    memory = HiddenState(net)
-    _, memory.value = net.step(torch.ones(1, 4), memory.value)
-    save_checkpoint(tmp_path / "m.pt", {"memory": memory.state_dict()})
+    lstm_state = HiddenState(net)
+    _, lstm_state.value = net.step(torch.ones(1, 4), lstm_state.value)
+    save_checkpoint(tmp_path / "m.pt", {"lstm_state": lstm_state.state_dict()})
     other = HiddenState(net)
-    other.load_state_dict(load_checkpoint(tmp_path / "m.pt")["memory"])
-    assert torch.equal(other.value[0], memory.value[0]) and torch.equal(other.value[1], memory.value[1])
+    other.load_state_dict(load_checkpoint(tmp_path / "m.pt")["lstm_state"])
+    assert torch.equal(other.value[0], lstm_state.value[0]) and torch.equal(other.value[1], lstm_state.value[1])
     other.reset()
     assert not other.value[0].any()
 

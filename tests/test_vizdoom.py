@@ -152,7 +152,7 @@ def test_drqn_on_one_frame_trains_resumes_and_renders(tmp_path, capsys):
     checkpoint = tmp_path / "a" / "checkpoints" / "drqn_vizdoom_120_steps.pt"
     saved = load_checkpoint(checkpoint)
     assert saved["network"]["kind"] == "recurrent" and saved["network"]["obs_shape"] == [1, 84, 84]
-    assert set(saved["parts"]["memory"]) == {"h", "c"}  # the LSTM state while acting is a checkpoint part
+    assert set(saved["parts"]["lstm_state"]) == {"h", "c"}  # the LSTM state while acting is a checkpoint part
     capsys.readouterr()
     run_in_process("algos/drqn_vizdoom.py", "--resume", str(checkpoint), "--output-dir", str(tmp_path),
                    "--run-name", "b")
