@@ -2,7 +2,7 @@
 
 The algorithm's pieces:
 
-- ``networks``    -- Q-networks: the MLP, the Nature CNN, dueling, C51 and noisy options, the DRQN LSTM.
+- ``networks``    -- Q-networks: plain MLP and CNNs (dueling optional), their Rainbow versions, the DRQN LSTM.
 - ``td``          -- TD targets (DQN, Double DQN, C51's projection) and the losses.
 - ``schedules``   -- the linear epsilon schedule.
 
