@@ -14,6 +14,15 @@ of the trial's log). Beside them, the published DQN value at the same frame coun
 MinAtar README's learning curves (``img/learning_curves.gif``, kenjyoung/MinAtar; 30 seeds). Writes
 ``benchmarks/results/<--name>.json`` with the machine it ran on, and ``<--name>.png`` beside it: per
 env, each run's two curves and the published values.
+
+``--include`` adds the runs of earlier results files (this script's JSON) to the table and the plot, so that seeds run
+in several sweeps, some of whose folders are gone, are read together:
+
+    python benchmarks/minatar.py sweeps/minatar_dqn_seed3 --name minatar_dqn_3seeds_1M \
+        --include benchmarks/results/minatar_dqn_breakout_1M.json benchmarks/results/minatar_dqn_si_asterix_1M.json
+
+Then, per env and algorithm with finished runs, the mean and the standard deviation over seeds (``numpy.std``,
+ddof 0) of both returns at the last evaluation step they share, beside the published value (``per_env`` in the JSON).
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ import csv
 import json
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +65,8 @@ class Args:
     """training episodes in the moving average (the paper's 100)"""
     unfinished: bool = False
     """also report runs that have not finished (no final_model.pt), up to their last evaluation"""
+    include: list[str] = field(default_factory=list)
+    """results files of earlier sweeps (benchmarks/results/<name>.json) whose runs are added"""
 
 
 def summarize(trial: Path, logs: Path, window: int) -> dict:
@@ -78,6 +89,26 @@ def summarize(trial: Path, logs: Path, window: int) -> dict:
     return result
 
 
+def per_env_summary(runs: list[dict]) -> list[dict]:
+    """Mean and std over the finished runs of each (env, algorithm) at the last evaluation step they all reached."""
+    rows = []
+    for env_id, algo in sorted({(r["env_id"], r["algo"]) for r in runs if r["finished"]}):
+        group = sorted((r for r in runs if r["finished"] and (r["env_id"], r["algo"]) == (env_id, algo)),
+                       key=lambda r: r["seed"])
+        step = min(r["steps"][-1] for r in group)
+        at = [r["steps"].index(step) for r in group]
+        train = [r["train_return"][i] for r, i in zip(group, at, strict=True)]
+        greedy = [r["eval_return"][i] for r, i in zip(group, at, strict=True)]
+        row = {"env_id": env_id, "algo": algo, "step": step, "seeds": [r["seed"] for r in group], "train": train,
+               "train_mean": round(float(np.mean(train)), 2), "train_std": round(float(np.std(train)), 2),
+               "eval": greedy, "eval_mean": round(float(np.mean(greedy)), 2),
+               "eval_std": round(float(np.std(greedy)), 2)}
+        if step in PUBLISHED.get(env_id, {}):
+            row["published"] = PUBLISHED[env_id][step]
+        rows.append(row)
+    return rows
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     runs = []
@@ -87,6 +118,8 @@ if __name__ == "__main__":
             finished = (trial / "final_model.pt").is_file()
             if (finished or args.unfinished) and (trial / "eval.csv").is_file():
                 runs.append({**summarize(trial, folder / "logs", args.window), "finished": finished})
+    for earlier in args.include:
+        runs += [run for run in json.loads(Path(earlier).read_text())["runs"] if run["finished"] or args.unfinished]
     if not runs:
         which = "" if args.unfinished else "finished "
         sys.exit(f"no {which}runs with evaluations under {', '.join(args.sweeps)}/runs")
@@ -94,9 +127,15 @@ if __name__ == "__main__":
         print(f"{run['algo']} {run['env_id']} seed {run['seed']} at {run['steps'][-1]}: training return "
               f"{run['train_return'][-1]:.2f} (published {run.get('published_train_return', '-')}), greedy "
               f"{run['eval_return'][-1]:.2f} over {run['eval_episodes']}; {run.get('learning_sps', '-')} sps learning")
+    per_env = per_env_summary(runs)
+    for row in per_env:
+        print(f"{row['algo']} {row['env_id']} at {row['step']}, {len(row['seeds'])} seeds: training return "
+              f"{row['train_mean']:.2f} +- {row['train_std']:.2f} (published {row.get('published', '-')}), greedy "
+              f"{row['eval_mean']:.2f} +- {row['eval_std']:.2f}")
     out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
     source = "kenjyoung/MinAtar img/learning_curves.gif (DQN, 30 seeds), read by eye to about +-1"
-    out.write_text(json.dumps({"machine": machine(), "window": args.window, "published": source, "runs": runs},
+    out.write_text(json.dumps({"machine": machine(), "window": args.window, "published": source, "runs": runs,
+                               "per_env": per_env, "command": "python benchmarks/minatar.py " + " ".join(sys.argv[1:])},
                               indent=1) + "\n")
     print(f"wrote {out}")
     plt = pyplot()
