@@ -52,6 +52,7 @@ PUBLISHED = {"MinAtar/Breakout-v0": {1_000_000: 9.3, 5_000_000: 10.0},
              "MinAtar/Asterix-v0": {1_000_000: 8.0, 5_000_000: 17.0},
              "MinAtar/Freeway-v0": {1_000_000: 48.0, 5_000_000: 50.0},
              "MinAtar/Seaquest-v0": {1_000_000: 1.0, 5_000_000: 20.0}}
+READ_ERROR = {("MinAtar/Asterix-v0", 1_000_000): 3.0}  # the reading's precision where it is not +-1
 SPEED = re.compile(r"trained (\d+) steps in ([\d.]+) s \((\d+) sps; (\d+) sps while learning\)")
 
 
@@ -150,8 +151,9 @@ if __name__ == "__main__":
                 marks = sorted(PUBLISHED.get(env_id, {}).items())
                 shown = [(step, value) for step, value in marks if step <= max(max(r["steps"]) for r in runs)]
                 if shown:
-                    ax.errorbar(*zip(*shown, strict=True), yerr=1.0, fmt="k*", markersize=10, capsize=4,
-                                label="MinAtar paper's DQN (read off its curve, +-1)")
+                    error = [READ_ERROR.get((env_id, step), 1.0) for step, _ in shown]
+                    ax.errorbar(*zip(*shown, strict=True), yerr=error, fmt="k*", markersize=10, capsize=4,
+                                label="MinAtar paper's DQN (read off its curve; bar: reading precision)")
             ax.set_title(f"{env_id}: {title}", fontsize=9)
             ax.set_xlabel("frames (= agent steps)")
             ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
