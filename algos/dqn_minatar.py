@@ -131,10 +131,11 @@ if __name__ == "__main__":
     start_step, obs, learning_starts = experiment.begin()
 
     for global_step in range(start_step, args.total_timesteps):
-        # act: uniformly random until learning starts, then epsilon-greedy on the online network
-        epsilon = 1.0 if global_step < learning_starts else linear_schedule(
+        # act: uniformly random for the first --learning-starts steps, then epsilon-greedy on the online
+        # network (the schedule counts from --learning-starts, so a resume keeps its epsilon)
+        epsilon = 1.0 if global_step < args.learning_starts else linear_schedule(
             args.exploration_initial_eps, args.exploration_final_eps, args.exploration_steps,
-            global_step - learning_starts)
+            global_step - args.learning_starts)
         if rng.random() < epsilon:
             action = int(rng.integers(n_actions))
         else:

@@ -10,6 +10,7 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dqn_core.checkpoint import load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state
@@ -120,6 +121,12 @@ TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size",
 FILES = {"dqn_minatar": ["--frame-stack", "2"], "rainbow_minatar": ["--n-step", "2", "--hidden-units", "16"]}
 
 
+def epsilons(run_dir) -> dict[int, float]:
+    events = EventAccumulator(str(run_dir / "tb"))
+    events.Reload()
+    return {e.step: e.value for e in events.Scalars("charts/epsilon")}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
 @pytest.mark.parametrize("algo", list(FILES))
@@ -142,6 +149,8 @@ def test_train_then_resume_both_ways_and_play_back(tmp_path, capsys, algo, with_
         assert (tmp_path / "b" / "eval.csv").read_text() == (tmp_path / "a" / "eval.csv").read_text()
         return
     assert "at step 200: the checkpoint holds no replay buffer" in out
+    # the buffer refills, but exploration goes on where it stopped: the same epsilon at each step as run a's
+    assert epsilons(tmp_path / "b") == pytest.approx({s: e for s, e in epsilons(tmp_path / "a").items() if s > 200})
     model = str(tmp_path / "b" / "final_model.pt")
     run_in_process("scripts/render.py", "--model", model, "--output", str(tmp_path / "game.gif"), "--max-steps", "40",
                    "--render-every", "1")
