@@ -26,6 +26,16 @@ orders its columns.
 The IQM and its interval are computed here in numpy rather than with ``rliable``: for one task
 and a handful of runs, rliable's stratified bootstrap is this same resampling, and the tables then
 need no further package. With 3 runs the IQM equals the mean (nothing is trimmed).
+
+**Across envs** (``--normalize scores.json``, needs ``pip install -e ".[rliable]"``): the file gives,
+per env id, the ``random`` and ``human`` scores and the published score of each reference agent
+(``benchmarks/atari100k_scores.json`` is Atari 100k's). Each run's final number becomes a
+human-normalized score, (score - random) / (human - random). For each group with runs on every env
+of the file that has runs, over the seeds it ran on all of them: the IQM and the optimality gap over
+(runs x envs) with 95 % stratified-bootstrap CIs, and a performance profile, all computed by
+``rliable`` (Agarwal et al. 2021); each reference agent counts as one run per env. Writes
+``<output>_normalized.md`` (per env and group: the per-seed scores, mean +- std, the normalized mean,
+the references), ``<output>_across_envs.md`` and ``.json``, and ``<output>_profile.png``.
 """
 
 from __future__ import annotations
@@ -60,6 +70,9 @@ class Args:
     """training episodes averaged per point for --metric train_return, >= 1"""
     columns: list[str] | None = None
     """groups in the order of the by-env table's columns (None: every group, sorted); others are left out of it"""
+    normalize: str | None = None
+    """JSON of per-env random, human and reference-agent scores: adds human-normalized scores and the IQM,
+    optimality gap and performance profile across envs (rliable)"""
 
 
 def training_returns(folder: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -169,6 +182,112 @@ def by_env_table(rows: list[dict], columns: list[str] | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def load_references(path: str) -> dict:
+    """The --normalize file: {"source": ..., "envs": {env_id: {"random": r, "human": h, agent: score, ...}}}."""
+    try:
+        refs = json.loads(Path(path).expanduser().read_text())
+        envs = refs["envs"]
+        for env_id, row in envs.items():
+            if not float(row["human"]) > float(row["random"]):
+                raise ValueError(f"{env_id}: human must be above random")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
+        raise UsageError(f"--normalize {path}: not a scores file ({type(error).__name__}: {error}); it needs "
+                         '{"envs": {"<env id>": {"random": r, "human": h, "<agent>": s}}}') from None
+    return refs
+
+
+def rliable_modules():
+    try:
+        from rliable import library, metrics
+    except ImportError:
+        raise UsageError('--normalize needs rliable: pip install -e ".[rliable]"') from None
+    return library, metrics
+
+
+def envs_to_normalize(groups: dict[tuple[str, str], list[dict]], refs: dict) -> list[str]:
+    """The envs of the scores file that have runs (one line, before anything is written, if there is none)."""
+    envs = sorted(e for e in refs["envs"] if any(env == e for _, env in groups))
+    if not envs:
+        raise UsageError(f"--normalize: none of the runs' envs is in the scores file "
+                         f"({', '.join(sorted(refs['envs']))})")
+    return envs
+
+
+def across_envs(groups: dict[tuple[str, str], list[dict]], refs: dict, resamples: int, out: Path, plt) -> None:
+    """Human-normalized scores per env, then rliable's IQM, optimality gap and performance profile across envs."""
+    rly, metrics = rliable_modules()
+    table = refs["envs"]
+    envs = envs_to_normalize(groups, refs)
+    agents = sorted({k for row in table.values() for k in row} - {"random", "human"})
+
+    def normalized(env_id: str, score: float) -> float:
+        return (score - table[env_id]["random"]) / (table[env_id]["human"] - table[env_id]["random"])
+
+    lines = ["| env | group | scores per seed | mean +- std | human-normalized | " + " | ".join(agents)
+             + " | random | human |", "|---" * (7 + len(agents)) + "|"]
+    scores: dict[str, np.ndarray] = {}
+    seeds_used: dict[str, list] = {}
+    for label in sorted({label for label, _ in groups}):
+        finals = {env: {m["config"].get("seed"): float(m["returns"][-1]) for m in groups.get((label, env), [])}
+                  for env in envs}
+        for env in envs:
+            if finals[env]:
+                values = np.array(list(finals[env].values()))
+                per_seed = ", ".join(f"{finals[env][s]:.1f}" for s in sorted(finals[env], key=str))
+                lines.append(f"| {env} | {label} | {per_seed} | {values.mean():.1f} +- {values.std():.1f} | "
+                             f"{np.mean([normalized(env, v) for v in values]):.3f} | "
+                             + " | ".join(str(table[env].get(a, "-")) for a in agents)
+                             + f" | {table[env]['random']} | {table[env]['human']} |")
+        seeds = sorted(set.intersection(*(set(finals[env]) for env in envs)), key=str)
+        if not seeds:
+            print(f"--normalize: {label} is left out of the aggregate (no seed ran on all of {', '.join(envs)})")
+            continue
+        scores[label] = np.array([[normalized(env, finals[env][seed]) for env in envs] for seed in seeds])
+        seeds_used[label] = seeds
+    for agent in agents:
+        if all(agent in table[env] for env in envs):
+            scores[agent] = np.array([[normalized(env, float(table[env][agent])) for env in envs]])
+    if not seeds_used:
+        raise UsageError(f"--normalize: no group has runs with the same seed on every one of {', '.join(envs)}")
+    (out.parent / f"{out.name}_normalized.md").write_text("\n".join(lines) + "\n")
+    print("\n" + "\n".join(lines))
+
+    def iqm_and_gap(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_optimality_gap(x)])
+
+    np.random.seed(0)  # rliable draws its resamples from numpy's global generator (its random_state is not used)
+    points, cis = rly.get_interval_estimates(scores, iqm_and_gap, reps=resamples)
+    summary = ["| agent | runs per env | IQM [95 % CI] | optimality gap [95 % CI] |", "|---|---|---|---|"]
+    result = {"envs": envs, "source": refs.get("source"), "resamples": resamples, "agents": {}}
+    for name, x in scores.items():
+        (iqm_point, gap), ci = points[name], cis[name]
+        summary.append(f"| {name} | {x.shape[0]} | {iqm_point:.3f} [{ci[0, 0]:.3f}, {ci[1, 0]:.3f}] | "
+                       f"{gap:.3f} [{ci[0, 1]:.3f}, {ci[1, 1]:.3f}] |")
+        result["agents"][name] = {"seeds": seeds_used.get(name, ["published"]), "normalized": x.tolist(),
+                                  "iqm": float(iqm_point), "iqm_ci": [float(ci[0, 0]), float(ci[1, 0])],
+                                  "optimality_gap": float(gap), "optimality_gap_ci": [float(ci[0, 1]), float(ci[1, 1])]}
+    (out.parent / f"{out.name}_across_envs.md").write_text(f"Over {', '.join(envs)}:\n\n" + "\n".join(summary) + "\n")
+    (out.parent / f"{out.name}_across_envs.json").write_text(json.dumps(result, indent=1) + "\n")
+    print("\n" + "\n".join(summary))
+
+    np.random.seed(0)
+    taus = np.linspace(0.0, max(2.0, max(float(x.max()) for x in scores.values()) * 1.05), 101)
+    profiles, bands = rly.create_performance_profile(scores, taus, reps=resamples)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in scores:
+        line, = ax.plot(taus, profiles[name], label=f"{name} ({scores[name].shape[0]} run(s) per env)")
+        ax.fill_between(taus, bands[name][0], bands[name][1], alpha=0.2, color=line.get_color())
+    ax.set_xlabel("human-normalized score tau")
+    ax.set_ylabel("fraction of runs with score > tau")
+    ax.set_title(f"performance profile over {len(envs)} envs")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out.parent / f"{out.name}_profile.png", dpi=110)
+    plt.close(fig)
+    print(f"wrote {out.parent / (out.name + '_profile.png')}")
+
+
 if __name__ == "__main__":
     install_one_line_errors()
     args = tyro.cli(Args)
@@ -177,7 +296,12 @@ if __name__ == "__main__":
     rng = np.random.default_rng(0)
     if args.window < 1:
         raise UsageError(f"--window must be >= 1, got {args.window}")
+    refs = load_references(args.normalize) if args.normalize else None
+    if refs is not None:
+        rliable_modules()
     groups = group_runs(find_runs(args.paths, args.metric, args.window))
+    if refs is not None:
+        envs_to_normalize(groups, refs)
     rows = []
     for (label, env_id), members in sorted(groups.items(), key=lambda item: (item[0][1], item[0][0])):
         finals = np.array([m["returns"][-1] for m in members])
@@ -237,4 +361,6 @@ if __name__ == "__main__":
         fig.savefig(image, dpi=110)
         plt.close(fig)
         print(f"wrote {image}")
+    if refs is not None:
+        across_envs(groups, refs, args.resamples, out, plt)
     print(f"wrote {out.with_suffix('.csv')} and {out.with_suffix('.md')}")

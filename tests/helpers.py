@@ -62,7 +62,7 @@ def load_benchmark(name: str, monkeypatch):
 
 # module -> the extra of pyproject.toml that installs it
 EXTRAS = {"vizdoom": "vizdoom", "crafter": "crafter", "pyboy": "pyboy", "minigrid": "minigrid", "ray": "sweep",
-          "Box2D": "box2d", "matplotlib": "plot", "zstandard": "compress", "pygame": "render"}
+          "Box2D": "box2d", "matplotlib": "plot", "zstandard": "compress", "rliable": "rliable", "pygame": "render"}
 
 
 def needs(*modules: str) -> pytest.MarkDecorator:

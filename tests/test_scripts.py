@@ -96,3 +96,54 @@ def test_rainbows_epsilon_layer_replaces_that_share_of_greedy_actions(tmp_path, 
     run_in_process("algos/rainbow_cartpole.py", *TINY["rainbow_cartpole"], *flags, "--output-dir", str(tmp_path),
                    "--run-name", "r")
     assert calls[0] <= len(counted) <= calls[1]
+
+
+@needs("rliable", "matplotlib")
+def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp_path):
+    """Hand-computed: A's scores (random 0, human 10) and B's (random 100, human 200) become human-normalized
+    scores; the IQM over all six is the mean of the middle four, the optimality gap the mean shortfall below 1."""
+    import json
+
+    finals = {"GameA-v0": {1: 5.0, 2: 10.0, 3: 0.0}, "GameB-v0": {1: 150.0, 2: 100.0, 3: 300.0}}
+    for env_id, by_seed in finals.items():
+        for seed, final in by_seed.items():
+            folder = tmp_path / "runs" / f"{env_id}__{seed}"
+            folder.mkdir(parents=True)
+            (folder / "config.json").write_text(json.dumps({"exp_name": "g", "env_id": env_id, "seed": seed}))
+            (folder / "eval.csv").write_text(f"step,mean_return,std_return,mean_length,episodes\n100,{final},0,5,10\n")
+            (folder / "final_model.pt").write_bytes(b"")
+    scores = tmp_path / "scores.json"
+    scores.write_text(json.dumps({"envs": {"GameA-v0": {"random": 0, "human": 10, "REF": 10},
+                                           "GameB-v0": {"random": 100, "human": 200, "REF": 150},
+                                           "GameC-v0": {"random": 0, "human": 1, "REF": 1}}}))
+    out = tmp_path / "agg" / "t"
+    done = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output", str(out),
+               "--resamples", "200", timeout=400)
+    assert done.returncode == 0, done.stderr
+    normalized = (tmp_path / "agg" / "t_normalized.md").read_text()
+    assert "| GameA-v0 | g | 5.0, 10.0, 0.0 | 5.0 +- 4.1 | 0.500 | 10 | 0 | 10 |" in normalized
+    assert "| GameB-v0 | g | 150.0, 100.0, 300.0 | 183.3 +- 85.0 | 0.833 | 150 | 100 | 200 |" in normalized
+    result = json.loads((tmp_path / "agg" / "t_across_envs.json").read_text())
+    assert result["envs"] == ["GameA-v0", "GameB-v0"]  # GameC has no runs
+    # g: normalized 0.5, 1, 0 and 0.5, 0, 2 -> IQM of 0, 0.5, 0.5, 1 = 0.5; gap (1 + 1 + 0.5 + 0.5) / 6 = 0.5
+    assert result["agents"]["g"]["iqm"] == pytest.approx(0.5) and result["agents"]["g"]["seeds"] == [1, 2, 3]
+    assert result["agents"]["g"]["optimality_gap"] == pytest.approx(0.5)
+    # the reference: one run per env, 1.0 and 0.5: nothing to trim, IQM 0.75, gap 0.25, an interval of one point
+    assert result["agents"]["REF"]["iqm"] == pytest.approx(0.75) and result["agents"]["REF"]["iqm_ci"] == [0.75, 0.75]
+    assert result["agents"]["REF"]["optimality_gap"] == pytest.approx(0.25)
+    low, high = result["agents"]["g"]["iqm_ci"]
+    assert low < 0.5 < high
+    assert (tmp_path / "agg" / "t_profile.png").is_file()
+    again = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
+                str(tmp_path / "agg" / "u"), "--resamples", "200", timeout=400)
+    assert json.loads((tmp_path / "agg" / "u_across_envs.json").read_text()) == result, again.stderr  # same intervals
+
+    scores.write_text(json.dumps({"envs": {"GameA-v0": {"random": 10, "human": 0}}}))
+    bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
+              str(tmp_path / "bad" / "t"), timeout=120)
+    assert bad.returncode == 2 and "human must be above random" in bad.stderr and len(bad.stderr.splitlines()) == 1
+    scores.write_text(json.dumps({"envs": {"Other-v0": {"random": 0, "human": 1}}}))
+    bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
+              str(tmp_path / "bad" / "t"), timeout=120)
+    assert bad.returncode == 2 and "none of the runs' envs is in the scores file" in bad.stderr
+    assert not (tmp_path / "bad").exists()  # both stopped before anything was written
