@@ -16,15 +16,10 @@ trees when they compute the same numbers. Writes ``experiments/results/plain_net
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
-import re
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,8 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 from classic_control import machine  # noqa: E402
-
-from dqn_core.checkpoint import load_checkpoint  # noqa: E402
+from learning_cpu import run_once  # noqa: E402
 
 
 @dataclass
@@ -53,22 +47,10 @@ class Args:
 
 
 def one_run(tree: Path, total: int, args: Args, out: Path) -> dict:
-    cmd = [sys.executable, "algos/dqn_atari.py", "--seed", str(args.seed), "--total-timesteps", str(total),
-           "--learning-starts", str(args.learning_starts), "--eval-freq", "0", "--eval-episodes", "1",
-           "--eval-max-steps", "500", "--checkpoint-freq", "0", "--output-dir", str(out), "--run-name", "r"]
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(tree))
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.time()
-    done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
-    wall = time.time() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if done.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed in {tree}:\n{done.stderr[-2000:]}")
-    learning = re.search(r"([\d.]+) sps while learning", done.stdout + done.stderr)
-    weights = load_checkpoint(out / "r" / "final_model.pt")["q_network"]
-    digest = hashlib.sha256(b"".join(v.contiguous().numpy().tobytes() for v in weights.values())).hexdigest()[:16]
-    return {"cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), "wall_s": wall,
-            "sps_while_learning_wall": float(learning.group(1)) if learning else None, "weights_sha256": digest}
+    argv = ["algos/dqn_atari.py", "--seed", str(args.seed), "--total-timesteps", str(total),
+            "--learning-starts", str(args.learning_starts), "--eval-freq", "0", "--eval-episodes", "1",
+            "--eval-max-steps", "500", "--checkpoint-freq", "0"]
+    return run_once(argv, tree, out)
 
 
 def commit_of(tree: Path) -> str:

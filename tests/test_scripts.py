@@ -147,3 +147,19 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
               str(tmp_path / "bad" / "t"), timeout=120)
     assert bad.returncode == 2 and "none of the runs' envs is in the scores file" in bad.stderr
     assert not (tmp_path / "bad").exists()  # both stopped before anything was written
+
+
+def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path):
+    import json
+
+    done = run("benchmarks/learning_cpu.py", "--variant", "cartpole: algos/dqn_cartpole.py --train-frequency 1",
+               "--learning-starts", "200", "--learning-steps", "300", "--repeats", "1", "--name", "t",
+               "--output-dir", str(tmp_path), timeout=400)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads((tmp_path / "t.json").read_text())
+    (row,) = result["runs"]["cartpole"]
+    assert row["learning_cpu_s"] > 0 and row["learning_sps_cpu"] == pytest.approx(300 / row["learning_cpu_s"], rel=0.01)
+    assert result["summary"]["cartpole"]["command"] == "algos/dqn_cartpole.py --train-frequency 1"
+    bad = run("benchmarks/learning_cpu.py", "--variant", "algos/nothing.py", "--output-dir", str(tmp_path),
+              timeout=120)
+    assert bad.returncode != 0 and "write it as '<name>: <training file" in bad.stderr
