@@ -58,6 +58,9 @@ class Args:
     """steps of each replayed window that are trained on (52: a whole RepeatFirstEasy episode)"""
     burn_in: within(int, 0, 1000) = 0
     """steps before them that only warm up the recurrent state (0: windows start from zeros)"""
+    stored_state: bool = False
+    """start each window from the LSTM state acting held there (R2D2's stored state), not from zeros; it is zero
+    at an episode's start either way"""
     total_timesteps: within(int, 1) = 100_000
     """environment steps to train for"""
     learning_rate: within(float, 0, above=True) = 2.5e-4
@@ -117,7 +120,8 @@ if __name__ == "__main__":
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
     rb = SequenceReplayBuffer(args.buffer_size, (obs_dim,), np.float32, length=args.sequence_length,
-                              burn_in=args.burn_in, gamma=args.gamma, device=device, seed=args.seed)
+                              burn_in=args.burn_in, gamma=args.gamma, device=device, seed=args.seed,
+                              state_size=args.lstm_size if args.stored_state else 0)
     lstm_state = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
@@ -133,6 +137,7 @@ if __name__ == "__main__":
         # act: epsilon-greedy on the online network; the LSTM state takes in every observation, random actions too
         epsilon = linear_schedule(args.exploration_initial_eps, args.exploration_final_eps,
                                   args.exploration_fraction * args.total_timesteps, global_step)
+        state_before = lstm_state.value  # what the LSTM held before this view (the buffer keeps it for --stored-state)
         with torch.no_grad():
             q_values, lstm_state.value = q_network.step(torch.from_numpy(obs).to(device).unsqueeze(0), lstm_state.value)
         if rng.random() < epsilon:
@@ -142,7 +147,7 @@ if __name__ == "__main__":
 
         # step and store; next_obs is the real last observation even when the episode was truncated
         next_obs, reward, terminated, truncated, info = env.step(action)
-        rb.add(obs, next_obs, action, reward, terminated, truncated)
+        rb.add(obs, next_obs, action, reward, terminated, truncated, state=state_before)
         experiment.log_episode(global_step, info)
         obs = next_obs
         if terminated or truncated:
@@ -157,12 +162,15 @@ if __name__ == "__main__":
                 with bf16_autocast(device, args.bf16):
                     with torch.no_grad():  # the target is a fixed number: no gradient flows into it
                         # the target network runs over the whole window, its own burn-in included
-                        next_q = target_network.sequence(data.obs, resets=data.resets)[0][:, b + 1:]
+                        next_q, _ = target_network.sequence(data.obs, resets=data.resets, reset_to=data.start_state)
+                        next_q = next_q[:, b + 1:]
                         target = td_target(data.rewards[:, b:].flatten(), data.discounts[:, b:].flatten(),
                                            next_q.flatten(0, 1))
                         # burn-in: the first b steps only warm up the online network's state
-                        _, state = q_network.sequence(data.obs[:, :b], resets=data.resets[:, :b])
-                    q = q_network.sequence(data.obs[:, b:-1], state, resets=data.resets[:, b:-1])[0]
+                        _, state = q_network.sequence(data.obs[:, :b], resets=data.resets[:, :b],
+                                                      reset_to=data.start_state)
+                    q = q_network.sequence(data.obs[:, b:-1], state, resets=data.resets[:, b:-1],
+                                           reset_to=data.start_state)[0]
                     q_sa = q.gather(2, data.actions[:, b:].unsqueeze(2)).squeeze(2).flatten()
                     mask = data.mask[:, b:].flatten()  # 0 for the padding before an episode's first step
                     loss = dqn_loss(q_sa, target, args.loss, weights=mask / mask.mean())  # the mean over real steps

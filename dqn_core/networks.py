@@ -433,7 +433,10 @@ class RecurrentQNetwork(nn.Module):
         return self.encoder(scaled_pixels(obs) if self.encoder_kind == "nature_cnn" else obs.float())
 
     def sequence(self, obs: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None,
-                 resets: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+                 resets: torch.Tensor | None = None, reset_to: tuple[torch.Tensor, torch.Tensor] | None = None
+                 ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Q-values of every step of ``obs`` (B, T, ...) from ``state`` (zeros if None). Before a step where ``resets``
+        (B, T) is 1, that sequence's state becomes its row of ``reset_to`` (B, lstm_size each; zeros if None)."""
         batch, steps = obs.shape[:2]
         h, c = state if state is not None else self.initial_state(batch)
         if steps == 0:  # an empty burn-in: the state as given
@@ -448,6 +451,8 @@ class RecurrentQNetwork(nn.Module):
             if start in cuts:
                 keep = (1.0 - resets[:, start].float()).unsqueeze(1)  # (B, 1): 0 for the sequences that reset
                 h, c = h * keep, c * keep
+                if reset_to is not None:
+                    h, c = h + reset_to[0] * (1.0 - keep), c + reset_to[1] * (1.0 - keep)
             out, (h, c) = self.lstm(features[:, start:end], (h.unsqueeze(0), c.unsqueeze(0)))
             h, c = h[0], c[0]
             outputs.append(out)

@@ -16,6 +16,7 @@ from dqn_core.envs.minigrid import make_minigrid_env
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy, evaluate
 from dqn_core.networks import RecurrentQNetwork
+from dqn_core.replay.sequences import SequenceReplayBuffer
 from tests.helpers import needs, run_in_process
 
 pytestmark = [pytest.mark.slow, needs("minigrid")]
@@ -112,14 +113,16 @@ def test_evaluation_carries_a_recurrent_memory_through_each_episode():
 TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size", "300", "--batch-size", "8",
         "--target-network-frequency", "50", "--eval-freq", "200", "--eval-episodes", "2", "--eval-max-steps", "300",
         "--checkpoint-freq", "200", "--device", "cpu"]
-FILES = {"dqn_minigrid": ["--frame-stack", "2"], "drqn_minigrid": ["--sequence-length", "4", "--burn-in", "2",
-                                                                  "--lstm-size", "8", "--hidden", "16"]}
+DRQN = ["--sequence-length", "4", "--burn-in", "2", "--lstm-size", "8", "--hidden", "16"]
+FILES = {"dqn_minigrid": ("dqn_minigrid", ["--frame-stack", "2"]), "drqn_minigrid": ("drqn_minigrid", DRQN),
+         "drqn_minigrid-stored-state": ("drqn_minigrid", [*DRQN, "--stored-state"])}
 
 
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
-@pytest.mark.parametrize("algo", list(FILES))
-def test_train_then_resume_both_ways(tmp_path, capsys, algo, with_buffer):
-    run_in_process(f"algos/{algo}.py", *TINY, *FILES[algo], "--save-buffer", "--output-dir", str(tmp_path),
+@pytest.mark.parametrize("variant", list(FILES))
+def test_train_then_resume_both_ways(tmp_path, capsys, variant, with_buffer):
+    algo, flags = FILES[variant]
+    run_in_process(f"algos/{algo}.py", *TINY, *flags, "--save-buffer", "--output-dir", str(tmp_path),
                    "--run-name", "a")
     checkpoint = tmp_path / "a" / "checkpoints" / f"{algo}_200_steps.pt"
     if not with_buffer:
@@ -146,3 +149,28 @@ def test_train_then_resume_both_ways(tmp_path, capsys, algo, with_buffer):
         run_in_process("scripts/q_values.py", "--model", str(tmp_path / "b" / "final_model.pt"),
                        "--output", str(tmp_path / "q.png"), "--max-steps", "10")
         assert (tmp_path / "q.png").is_file()
+
+
+def test_the_stored_state_is_the_state_acting_held_before_each_view(tmp_path):
+    """--stored-state: before learning starts the network is fixed, so the LSTM run over each stored episode from
+    zeros must give, before each view, exactly the state the loop stored with that step (zeros at the start)."""
+    # the checkpoint at step 100 is written before the first update (at step 100, --learning-starts)
+    run_in_process("algos/drqn_minigrid.py", *TINY, *DRQN, "--stored-state", "--save-buffer", "--total-timesteps",
+                   "120", "--checkpoint-freq", "100", "--output-dir", str(tmp_path), "--run-name", "a")
+    saved = load_checkpoint(tmp_path / "a" / "checkpoints" / "drqn_minigrid_100_steps.pt")
+    net = RecurrentQNetwork(3, (147,), hidden=(16,), lstm_size=8)
+    net.load_state_dict(saved["parts"]["q_network"])
+    rb = SequenceReplayBuffer(300, (147,), np.uint8, length=4, burn_in=2, state_size=8)
+    rb.load_state_dict(saved["parts"]["buffer"])
+    slots = rb.last_indices()
+    assert len(slots) == 100 and rb.t_in_episode[slots[0]] == 0
+    state, checked = None, 0
+    with torch.no_grad():
+        for slot in slots:  # all stored steps in stream order (the ring has not wrapped)
+            if rb.t_in_episode[slot] == 0:
+                state = net.initial_state(1)
+            np.testing.assert_allclose(rb.h[slot], state[0][0].numpy(), atol=1e-6)
+            np.testing.assert_allclose(rb.c[slot], state[1][0].numpy(), atol=1e-6)
+            checked += int(state[0].abs().sum() > 0)
+            _, state = net.step(torch.from_numpy(rb.obs[slot]).unsqueeze(0), state)
+    assert checked > 50  # most steps are mid-episode, with a state that is not zero

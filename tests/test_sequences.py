@@ -59,7 +59,8 @@ def play(rng: np.random.Generator, buffer: SequenceReplayBuffer, naive: NaiveStr
         end = rng.random() < 1 / mean_episode
         terminated = bool(end and rng.random() < 0.5)
         truncated = bool(end and not terminated)
-        buffer.add(encode(obs_id), encode(next_id), action, reward, terminated, truncated)
+        state = (np.full(buffer.state_size, obs_id, np.float32), np.full(buffer.state_size, -obs_id, np.float32))
+        buffer.add(encode(obs_id), encode(next_id), action, reward, terminated, truncated, state=state)
         naive.steps.append({"obs": obs_id, "next": next_id, "episode": naive.episode, "k": k, "action": action,
                             "reward": reward, "terminated": terminated})
         naive.new_episode = end
@@ -89,7 +90,8 @@ def naive_window(naive: NaiveStream, last: dict, length: int, burn_in: int, gamm
             "rewards": np.array(zeros + [s["reward"] for s in real], dtype=np.float32),
             "discounts": np.array(zeros + [0.0 if s["terminated"] else gamma for s in real], dtype=np.float32),
             "mask": np.array([float(p >= pad and p >= burn_in) for p in range(window)], dtype=np.float32),
-            "resets": np.array([float(p == pad) for p in range(window + 1)], dtype=np.float32)}
+            "resets": np.array([float(p == pad) for p in range(window + 1)], dtype=np.float32),
+            "first_id": real[0]["obs"]}
 
 
 def check(buffer: SequenceReplayBuffer, naive: NaiveStream) -> None:
@@ -102,16 +104,24 @@ def check(buffer: SequenceReplayBuffer, naive: NaiveStream) -> None:
     for row in range(len(last)):
         step = by_obs[decode(batch.obs[row, buffer.window - 1].numpy())]
         expected = naive_window(naive, step, buffer.length, buffer.burn_in, buffer.gamma)
+        first_id = expected.pop("first_id")
         for name, value in expected.items():
             np.testing.assert_array_equal(getattr(batch, name)[row].numpy(), value, err_msg=name)
+        if buffer.state_size:  # the state acting held before the window's first real observation (its id here)
+            h, c = (x[row].numpy() for x in batch.start_state)
+            assert (h == first_id).all() and (c == -first_id).all()
+        else:
+            assert batch.start_state is None
 
 
 @settings(max_examples=40, deadline=None)
 @given(capacity=st.integers(2, 60), length=st.integers(1, 8), burn_in=st.integers(0, 5),
-       mean_episode=st.floats(1.0, 30.0), laps=st.floats(0.2, 4.0), seed=st.integers(0, 2**31))
-def test_windows_match_a_naive_replay_of_the_stream(capacity, length, burn_in, mean_episode, laps, seed):
+       mean_episode=st.floats(1.0, 30.0), laps=st.floats(0.2, 4.0), seed=st.integers(0, 2**31),
+       state_size=st.sampled_from([0, 3]))
+def test_windows_match_a_naive_replay_of_the_stream(capacity, length, burn_in, mean_episode, laps, seed, state_size):
     rng = np.random.default_rng(seed)
-    buffer = SequenceReplayBuffer(capacity, (3,), length=length, burn_in=burn_in, gamma=0.9, seed=seed)
+    buffer = SequenceReplayBuffer(capacity, (3,), length=length, burn_in=burn_in, gamma=0.9, seed=seed,
+                                  state_size=state_size)
     naive = NaiveStream(capacity)
     play(rng, buffer, naive, max(1, int(laps * capacity)), mean_episode)
     check(buffer, naive)
@@ -142,18 +152,23 @@ def test_a_window_by_hand():
 
 def test_sampling_covers_stored_steps_and_state_round_trips(tmp_path):
     rng = np.random.default_rng(0)
-    buffer = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=3)
+    buffer = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=3, state_size=2)
     naive = NaiveStream(50)
     play(rng, buffer, naive, 120, 8.0)
     batch = buffer.sample(500)
     assert set(batch.last.tolist()) == set(buffer.last_indices().tolist())
     save_checkpoint(tmp_path / "b.pt", {"buffer": buffer.state_dict()})
-    again = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=99)
+    again = SequenceReplayBuffer(50, (3,), length=4, burn_in=2, seed=99, state_size=2)
     again.load_state_dict(load_checkpoint(tmp_path / "b.pt")["buffer"])
     a, b = buffer.sample(16), again.sample(16)
-    assert all(torch.equal(x, y) for x, y in zip(a[:-1], b[:-1], strict=True))
+    assert all(torch.equal(x, y) for x, y in zip(a[:6], b[:6], strict=True))  # obs ... resets
+    assert np.array_equal(a.last, b.last) and all(map(torch.equal, a.start_state, b.start_state))
     with pytest.raises(ValueError, match="capacity"):
-        SequenceReplayBuffer(40, (3,)).load_state_dict(buffer.state_dict())
+        SequenceReplayBuffer(40, (3,), state_size=2).load_state_dict(buffer.state_dict())
+    with pytest.raises(ValueError, match="lacks h, c"):  # a buffer without stored state cannot take it for one
+        SequenceReplayBuffer(50, (3,), state_size=2).load_state_dict(SequenceReplayBuffer(50, (3,)).state_dict())
+    with pytest.raises(ValueError, match=r"pass add\(\.\.\., state=\(h, c\)\)"):
+        buffer.add(encode(1), encode(2), 0, 0.0, False, False)
 
 
 # -- the recurrent Q-network ------------------------------------------------------------------------------------
@@ -183,7 +198,8 @@ def test_sequence_equals_step_by_step_and_resets_zero_the_state(encoder, shape):
 @given(st.data())
 def test_sequence_equals_a_python_loop_over_an_lstm_cell_with_random_resets(data):
     """The network's LSTM over runs between resets against the naive loop: one ``nn.LSTMCell`` step at a time with
-    the same weights, zeroing a sequence's state before each step where it resets; from a given state or zeros."""
+    the same weights, setting a sequence's state to zeros (or to its stored state, ``reset_to``) before each step
+    where it resets; from a given state or zeros."""
     batch, steps = data.draw(st.integers(1, 4)), data.draw(st.integers(1, 12))
     torch.manual_seed(data.draw(st.integers(0, 1000)))
     net = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
@@ -193,15 +209,20 @@ def test_sequence_equals_a_python_loop_over_an_lstm_cell_with_random_resets(data
     obs = torch.randn(batch, steps, 5)
     resets = torch.tensor(data.draw(st.lists(st.lists(st.booleans(), min_size=steps, max_size=steps),
                                              min_size=batch, max_size=batch)), dtype=torch.float32)
-    given = data.draw(st.booleans())
+    given, stored = data.draw(st.booleans()), data.draw(st.booleans())
     state = (torch.randn(batch, 4), torch.randn(batch, 4)) if given else None
+    reset_to = (torch.randn(batch, 4), torch.randn(batch, 4)) if stored else None
     with torch.no_grad():
-        q, (h, c) = net.sequence(obs, state, resets=resets)
+        q, (h, c) = net.sequence(obs, state, resets=resets, reset_to=reset_to)
         ref_h, ref_c = state if given else (torch.zeros(batch, 4), torch.zeros(batch, 4))
+        to_h, to_c = reset_to if stored else (torch.zeros(batch, 4), torch.zeros(batch, 4))
         ref_q = []
         for t in range(steps):
-            keep = (1 - resets[:, t]).unsqueeze(1)
-            ref_h, ref_c = cell(net.encoder(obs[:, t]), (ref_h * keep, ref_c * keep))
+            for b in range(batch):  # a reset puts the sequence's state to its row of reset_to (zeros without it)
+                if resets[b, t]:
+                    ref_h, ref_c = ref_h.clone(), ref_c.clone()
+                    ref_h[b], ref_c[b] = to_h[b], to_c[b]
+            ref_h, ref_c = cell(net.encoder(obs[:, t]), (ref_h, ref_c))
             ref_q.append(net.head(ref_h))
     torch.testing.assert_close(q, torch.stack(ref_q, dim=1))
     torch.testing.assert_close((h, c), (ref_h, ref_c))

@@ -22,7 +22,10 @@ right-aligned after padding (zeros, mask 0). Arrays, with ``W`` windows:
   the first ``burn_in`` positions only warm up the recurrent state (R2D2, Kapturowski et al. 2019);
 - ``resets`` ``(W, T + 1)``: 1 at the window's first real position: the recurrent state is zero
   there (exact at an episode's start, an approximation the burn-in softens elsewhere);
-- ``last`` ``(W,)``: the slots of the last steps (numpy).
+- ``last`` ``(W,)``: the slots of the last steps (numpy);
+- ``start_state``: with ``state_size`` > 0, the recurrent state ``(h, c)``, each ``(W, state_size)``, that acting
+  held before the window's first real observation (R2D2's stored state: ``add(..., state=...)`` records it with
+  each step); the network starts the window from it instead of zeros. None without it.
 
 A truncated episode's last step keeps its discount (bootstrap from the true last observation), a
 terminated one gets 0. ``end_episode()`` cuts the episode still going (a resumed run whose env
@@ -51,6 +54,7 @@ class SequenceBatch(NamedTuple):
     mask: torch.Tensor
     resets: torch.Tensor
     last: np.ndarray
+    start_state: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 class SequenceReplayBuffer:
@@ -59,13 +63,16 @@ class SequenceReplayBuffer:
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.dtype | type = np.uint8,
                  length: int = 8, burn_in: int = 0, gamma: float = 0.99, device: str | torch.device = "cpu",
-                 seed: int | None = None):
+                 seed: int | None = None, state_size: int = 0):
         if capacity < 2:
             raise ValueError(f"a sequence buffer needs capacity >= 2 (a step and its next observation), got {capacity}")
         if length < 1 or burn_in < 0:
             raise ValueError(f"sequence length must be >= 1 and burn-in >= 0, got {length} and {burn_in}")
-        check_memory(capacity, lambda c: self.memory_needed(c, obs_shape, obs_dtype))
+        if state_size < 0:
+            raise ValueError(f"state_size must be >= 0 (0: no stored state), got {state_size}")
+        check_memory(capacity, lambda c: self.memory_needed(c, obs_shape, obs_dtype, state_size))
         self.capacity, self.length, self.burn_in, self.gamma = capacity, length, burn_in, gamma
+        self.state_size = state_size
         self.window = burn_in + length
         self.device = torch.device(device)
         self.rng = np.random.default_rng(seed)
@@ -79,10 +86,15 @@ class SequenceReplayBuffer:
         self.stored = 0  # valid slots, ending at pos
         self.steps = 0  # stored steps (what len() reports)
         self.new_episode = 1  # the next add starts an episode
+        if state_size:  # the acting state before each step's observation, in that observation's slot
+            self.h = np.zeros((capacity, state_size), dtype=np.float32)
+            self.c = np.zeros((capacity, state_size), dtype=np.float32)
+            self._array_names = (*SequenceReplayBuffer._array_names, "h", "c")
 
     @staticmethod
-    def memory_needed(capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.dtype | type = np.uint8) -> int:
-        per_slot = int(np.prod(obs_shape)) * np.dtype(obs_dtype).itemsize + 8 + 4 + 1 + 1 + 8
+    def memory_needed(capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.dtype | type = np.uint8,
+                      state_size: int = 0) -> int:
+        per_slot = int(np.prod(obs_shape)) * np.dtype(obs_dtype).itemsize + 8 + 4 + 1 + 1 + 8 + 8 * state_size
         return capacity * per_slot
 
     def __len__(self) -> int:
@@ -99,13 +111,20 @@ class SequenceReplayBuffer:
         self.is_step[slot] = False
         self.t_in_episode[slot] = t
 
-    def add(self, obs: Any, next_obs: Any, action: int, reward: float, terminated: bool, truncated: bool) -> None:
+    def add(self, obs: Any, next_obs: Any, action: int, reward: float, terminated: bool, truncated: bool,
+            state: tuple[Any, Any] | None = None) -> None:
+        """``state``: the recurrent state (h, c) acting held before it saw ``obs``; kept only with ``state_size``."""
         if self.new_episode:
             if self.stored:  # after the previous episode's last observation
                 self.pos = (self.pos + 1) % self.capacity
             self._write(self.pos, obs, 0)
             self.stored = min(self.stored + 1, self.capacity)
         slot, t = self.pos, int(self.t_in_episode[self.pos])
+        if self.state_size:
+            if state is None:
+                raise ValueError("this buffer stores the recurrent state (state_size > 0): pass add(..., state=(h, c))")
+            self.h[slot], self.c[slot] = (np.asarray(torch.as_tensor(x).detach().cpu(), np.float32).reshape(-1)
+                                          for x in state)
         self.actions[slot], self.rewards[slot], self.terminated[slot] = action, reward, terminated
         self.pos = (slot + 1) % self.capacity
         self._write(self.pos, next_obs, t + 1)  # before marking the step: this may overwrite the oldest step
@@ -156,7 +175,11 @@ class SequenceReplayBuffer:
         mask = (real_steps & (positions[None, :-1] >= self.burn_in)).astype(np.float32)
         resets = (positions[None, :] == (self.window - n)[:, None]).astype(np.float32)
         to = self._to_torch
-        return SequenceBatch(to(obs), to(actions), to(rewards), to(discounts), to(mask), to(resets), last)
+        start_state = None
+        if self.state_size:
+            first = slots[np.arange(len(last)), self.window - n]  # the slot of each window's first real step
+            start_state = (to(self.h[first]), to(self.c[first]))
+        return SequenceBatch(to(obs), to(actions), to(rewards), to(discounts), to(mask), to(resets), last, start_state)
 
     def _to_torch(self, array: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
