@@ -141,12 +141,17 @@ if __name__ == "__main__":
     print(f"wrote {out}")
     plt = pyplot()
     envs = sorted({run["env_id"] for run in runs})
+    seeds, algos = sorted({run["seed"] for run in runs}), sorted({run["algo"] for run in runs})
     fig, axes = plt.subplots(len(envs), 2, figsize=(10, 3.6 * len(envs)), squeeze=False)
     for row, env_id in zip(axes, envs, strict=True):
         for ax, key, title in ((row[0], "train_return", f"training return, last {args.window} episodes"),
                                (row[1], "eval_return", "greedy evaluation return")):
-            for run in (r for r in runs if r["env_id"] == env_id):
-                ax.plot(run["steps"], run[key], marker="o", markersize=3, label=f"{run['algo']} seed {run['seed']}")
+            for run in sorted((r for r in runs if r["env_id"] == env_id), key=lambda r: (r["algo"], r["seed"])):
+                # one colour per seed and one line style per training file, the same in every panel
+                colour = f"C{seeds.index(run['seed']) % 10}"
+                style = ("-", "--", ":", "-.")[algos.index(run["algo"]) % 4]
+                ax.plot(run["steps"], run[key], marker="o", markersize=3, color=colour, linestyle=style,
+                        label=f"{run['algo']} seed {run['seed']}")
             if key == "train_return":
                 marks = sorted(PUBLISHED.get(env_id, {}).items())
                 shown = [(step, value) for step, value in marks if step <= max(max(r["steps"]) for r in runs)]
