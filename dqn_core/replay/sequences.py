@@ -21,7 +21,8 @@ right-aligned after padding (zeros, mask 0). Arrays, with ``W`` windows:
 - ``mask`` ``(W, T)``: 1 for a real step at position >= ``burn_in`` (a step to train on), else 0;
   the first ``burn_in`` positions only warm up the recurrent state (R2D2, Kapturowski et al. 2019);
 - ``resets`` ``(W, T + 1)``: 1 at the window's first real position: the recurrent state is zero
-  there (exact at an episode's start, an approximation the burn-in softens elsewhere);
+  there, or ``start_state`` (exact at an episode's start, an approximation the burn-in softens
+  elsewhere);
 - ``last`` ``(W,)``: the slots of the last steps (numpy);
 - ``start_state``: with ``state_size`` > 0, the recurrent state ``(h, c)``, each ``(W, state_size)``, that acting
   held before the window's first real observation (R2D2's stored state: ``add(..., state=...)`` records it with
