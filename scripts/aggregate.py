@@ -205,11 +205,20 @@ def rliable_modules():
 
 
 def envs_to_normalize(groups: dict[tuple[str, str], list[dict]], refs: dict) -> list[str]:
-    """The envs of the scores file that have runs (one line, before anything is written, if there is none)."""
+    """The envs of the scores file that have runs: one line, before anything is written, if there is none or if
+    a group ran one seed twice on one of them."""
     envs = sorted(e for e in refs["envs"] if any(env == e for _, env in groups))
     if not envs:
         raise UsageError(f"--normalize: none of the runs' envs is in the scores file "
                          f"({', '.join(sorted(refs['envs']))})")
+    for (label, env_id), members in groups.items():
+        by_seed: dict[str, list[str]] = defaultdict(list)
+        for m in members:
+            by_seed[str(m["config"].get("seed"))].append(m["folder"].name)
+        for seed, folders in by_seed.items():
+            if env_id in envs and len(folders) > 1:  # a normalized score is one number per seed
+                raise UsageError(f"--normalize: {label} has {len(folders)} runs of seed {seed} on {env_id} "
+                                 f"({', '.join(sorted(folders))}); give the paths of one of them")
     return envs
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import shutil
 
 import ale_py
 import imageio.v2 as imageio
@@ -138,6 +139,12 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
                 str(tmp_path / "agg" / "u"), "--resamples", "200", timeout=400)
     assert json.loads((tmp_path / "agg" / "u_across_envs.json").read_text()) == result, again.stderr  # same intervals
 
+    twice = tmp_path / "runs" / "GameA-v0__1_again"  # seed 1 of GameA a second time
+    shutil.copytree(tmp_path / "runs" / "GameA-v0__1", twice)
+    bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
+              str(tmp_path / "bad" / "t"), timeout=120)
+    assert bad.returncode == 2 and "g has 2 runs of seed 1 on GameA-v0" in bad.stderr, bad.stderr
+    shutil.rmtree(twice)
     scores.write_text(json.dumps({"envs": {"GameA-v0": {"random": 10, "human": 0}}}))
     bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
               str(tmp_path / "bad" / "t"), timeout=120)
@@ -146,7 +153,7 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
     bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
               str(tmp_path / "bad" / "t"), timeout=120)
     assert bad.returncode == 2 and "none of the runs' envs is in the scores file" in bad.stderr
-    assert not (tmp_path / "bad").exists()  # both stopped before anything was written
+    assert not (tmp_path / "bad").exists()  # all three stopped before anything was written
 
 
 def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path):
