@@ -61,13 +61,20 @@ class Args:
     sweeps: tyro.conf.Positional[list[str]]
     """sweep folders (each with runs/ and logs/)"""
     name: str = "minatar"
-    """results file name (benchmarks/results/<name>.json)"""
+    """results file name (<output-dir>/<name>.json)"""
+    output_dir: str = str(ROOT / "benchmarks" / "results")
+    """folder of the results file and its plot"""
     window: int = 100
     """training episodes in the moving average (the paper's 100)"""
     unfinished: bool = False
     """also report runs that have not finished (no final_model.pt), up to their last evaluation"""
     include: list[str] = field(default_factory=list)
     """results files of earlier sweeps (benchmarks/results/<name>.json) whose runs are added"""
+    label: str | None = None
+    """the algorithm's name for the runs of the sweep folders given here (None: their --exp-name), so that two
+    settings of one training file are two rows; included runs keep theirs"""
+    envs: list[str] = field(default_factory=list)
+    """only the runs on these env ids, e.g. MinAtar/Breakout-v0 (default: all)"""
 
 
 def summarize(trial: Path, logs: Path, window: int) -> dict:
@@ -118,9 +125,12 @@ if __name__ == "__main__":
         for trial in sorted((folder / "runs").iterdir()):
             finished = (trial / "final_model.pt").is_file()
             if (finished or args.unfinished) and (trial / "eval.csv").is_file():
-                runs.append({**summarize(trial, folder / "logs", args.window), "finished": finished})
+                run = {**summarize(trial, folder / "logs", args.window), "finished": finished}
+                runs.append({**run, "algo": args.label or run["algo"]})
     for earlier in args.include:
         runs += [run for run in json.loads(Path(earlier).read_text())["runs"] if run["finished"] or args.unfinished]
+    if args.envs:
+        runs = [run for run in runs if run["env_id"] in args.envs]
     if not runs:
         which = "" if args.unfinished else "finished "
         sys.exit(f"no {which}runs with evaluations under {', '.join(args.sweeps)}/runs")
@@ -133,7 +143,8 @@ if __name__ == "__main__":
         print(f"{row['algo']} {row['env_id']} at {row['step']}, {len(row['seeds'])} seeds: training return "
               f"{row['train_mean']:.2f} +- {row['train_std']:.2f} (published {row.get('published', '-')}), greedy "
               f"{row['eval_mean']:.2f} +- {row['eval_std']:.2f}")
-    out = ROOT / "benchmarks" / "results" / f"{args.name}.json"
+    out = Path(args.output_dir).expanduser() / f"{args.name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     source = "kenjyoung/MinAtar img/learning_curves.gif (DQN, 30 seeds), read by eye to about +-1"
     out.write_text(json.dumps({"machine": machine(), "window": args.window, "published": source, "runs": runs,
                                "per_env": per_env, "command": "python benchmarks/minatar.py " + " ".join(sys.argv[1:])},

@@ -170,3 +170,49 @@ def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path)
     bad = run("benchmarks/learning_cpu.py", "--variant", "algos/nothing.py", "--output-dir", str(tmp_path),
               timeout=120)
     assert bad.returncode != 0 and "write it as '<name>: <training file" in bad.stderr
+
+
+@needs("matplotlib")
+def test_minatar_benchmark_averages_seeds_per_label_and_env(tmp_path):
+    """benchmarks/minatar.py: the moving average of training returns and the greedy return at the last shared
+    evaluation, mean and std over seeds, per (label, env); --label names this sweep's runs, --envs keeps some envs,
+    --include adds an earlier file's runs under their own label."""
+    import json
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    sweep = tmp_path / "sweep"
+    trials = {"b1": ("MinAtar/Breakout-v0", 1, [1, 3, 5, 7], 10.0), "b2": ("MinAtar/Breakout-v0", 2, [2, 4, 6, 8], 12.0),
+              "a1": ("MinAtar/Asterix-v0", 1, [9, 9, 9, 9], 30.0)}
+    for name, (env_id, seed, returns, greedy) in trials.items():
+        folder = sweep / "runs" / name
+        folder.mkdir(parents=True)
+        (folder / "config.json").write_text(json.dumps({"exp_name": "rainbow_minatar", "env_id": env_id, "seed": seed}))
+        (folder / "eval.csv").write_text("step,mean_return,std_return,mean_length,episodes\n"
+                                         f"100,0.0,0,5,20\n200,{greedy},0,5,20\n")
+        (folder / "final_model.pt").write_bytes(b"")
+        writer = SummaryWriter(str(folder / "tb"))
+        for step, value in zip((50, 90, 150, 190), returns, strict=True):
+            writer.add_scalar("charts/episodic_return", value, step)
+        writer.close()
+    (sweep / "logs").mkdir()
+    (sweep / "logs" / "b1.log").write_text("trained 200 steps in 4.0 s (50 sps; 40 sps while learning)\n")
+    earlier = tmp_path / "earlier.json"
+    earlier.write_text(json.dumps({"runs": [{"env_id": "MinAtar/Breakout-v0", "algo": "dqn_minatar", "seed": 1,
+                                             "run": "old", "steps": [100, 200], "train_return": [1.0, 4.0],
+                                             "eval_return": [2.0, 8.0], "eval_episodes": 20, "finished": True}]}))
+    done = run("benchmarks/minatar.py", str(sweep), "--name", "t", "--output-dir", str(tmp_path / "out"), "--window",
+               "2", "--label", "rainbow sigma0 0.5", "--envs", "MinAtar/Breakout-v0", "--include", str(earlier),
+               timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads((tmp_path / "out" / "t.json").read_text())
+    rows = {row["algo"]: row for row in result["per_env"]}
+    assert set(rows) == {"rainbow sigma0 0.5", "dqn_minatar"}  # Asterix left out, the included run kept its label
+    ours = rows["rainbow sigma0 0.5"]
+    # at step 200 the last 2 training episodes before it: (5 + 7) / 2 and (6 + 8) / 2; greedy 10 and 12
+    assert ours["seeds"] == [1, 2] and ours["train"] == [6.0, 7.0] and ours["train_mean"] == 6.5
+    assert ours["train_std"] == 0.5 and ours["eval_mean"] == 11.0 and ours["eval_std"] == 1.0
+    assert rows["dqn_minatar"]["train"] == [4.0] and rows["dqn_minatar"]["eval"] == [8.0]
+    speed = next(r for r in result["runs"] if r["run"] == "b1")
+    assert (speed["wall_s"], speed["learning_sps"]) == (4.0, 40)
+    assert (tmp_path / "out" / "t.png").is_file()
