@@ -133,7 +133,8 @@ if __name__ == "__main__":
         runs = [run for run in runs if run["env_id"] in args.envs]
     if not runs:
         which = "" if args.unfinished else "finished "
-        sys.exit(f"no {which}runs with evaluations under {', '.join(args.sweeps)}/runs")
+        on = f" on {', '.join(args.envs)}" if args.envs else ""
+        sys.exit(f"no {which}runs with evaluations{on} under {', '.join(args.sweeps)}/runs")
     for run in runs:
         print(f"{run['algo']} {run['env_id']} seed {run['seed']} at {run['steps'][-1]}: training return "
               f"{run['train_return'][-1]:.2f} (published {run.get('published_train_return', '-')}), greedy "

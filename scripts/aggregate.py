@@ -212,11 +212,13 @@ def envs_to_normalize(groups: dict[tuple[str, str], list[dict]], refs: dict) -> 
         raise UsageError(f"--normalize: none of the runs' envs is in the scores file "
                          f"({', '.join(sorted(refs['envs']))})")
     for (label, env_id), members in groups.items():
+        if env_id not in envs:
+            continue
         by_seed: dict[str, list[str]] = defaultdict(list)
         for m in members:
             by_seed[str(m["config"].get("seed"))].append(m["folder"].name)
         for seed, folders in by_seed.items():
-            if env_id in envs and len(folders) > 1:  # a normalized score is one number per seed
+            if len(folders) > 1:  # a normalized score is one number per seed
                 raise UsageError(f"--normalize: {label} has {len(folders)} runs of seed {seed} on {env_id} "
                                  f"({', '.join(sorted(folders))}); give the paths of one of them")
     return envs
