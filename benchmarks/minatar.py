@@ -10,7 +10,8 @@ up to their last evaluation) it reports, at the last evaluation
 step: the mean return of the last 100 training episodes before it, with exploration on (the
 protocol of MinAtar's published curves: a moving average over 100 episodes, epsilon 0.1 by then),
 the greedy evaluation (``eval.csv``), and the run's wall time and steps per second (the last line
-of the trial's log). Beside them, the published DQN value at the same frame count, read off the
+of the trial's log; for a resumed run that line times the part after the last resume, and
+``wall_from_step`` says from which step). Beside them, the published DQN value at the same frame count, read off the
 MinAtar README's learning curves (``img/learning_curves.gif``, kenjyoung/MinAtar; 30 seeds). Writes
 ``benchmarks/results/<--name>.json`` with the machine it ran on, and ``<--name>.png`` beside it: per
 env, each run's two curves and the published values.
@@ -54,6 +55,7 @@ PUBLISHED = {"MinAtar/Breakout-v0": {1_000_000: 9.3, 5_000_000: 10.0},
              "MinAtar/Seaquest-v0": {1_000_000: 1.0, 5_000_000: 20.0}}
 READ_ERROR = {("MinAtar/Asterix-v0", 1_000_000): 3.0}  # the reading's precision where it is not +-1
 SPEED = re.compile(r"trained (\d+) steps in ([\d.]+) s \((\d+) sps; (\d+) sps while learning\)")
+RESUMED = re.compile(r"^resumed from .* at step (\d+):", re.MULTILINE)
 
 
 @dataclass
@@ -91,6 +93,9 @@ def summarize(trial: Path, logs: Path, window: int) -> dict:
     if speed:
         total, seconds, sps, learning_sps = speed[-1]
         result.update(wall_s=float(seconds), sps=int(sps), learning_sps=int(learning_sps))
+        resumed = RESUMED.findall(log)
+        if resumed:  # the log's last line times only the part after the last resume
+            result["wall_from_step"] = int(resumed[-1])
     published = PUBLISHED.get(config["env_id"], {}).get(int(steps[-1]))
     if published is not None:
         result["published_train_return"] = published
