@@ -26,7 +26,7 @@ from dqn_core.networks import HiddenState, RecurrentQNetwork
 from dqn_core.replay.sequences import SequenceReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
-from dqn_core.td import dqn_loss, td_target
+from dqn_core.td import dqn_loss, window_nstep_target
 
 ALGO = Path(__file__).stem
 
@@ -60,6 +60,8 @@ class Args:
     """steps of each replayed window that are trained on"""
     burn_in: within(int, 0, 1000) = 10
     """steps before them that only warm up the recurrent state (0: start from zeros)"""
+    n_step: within(int, 1, 100) = 1
+    """rewards summed before bootstrapping, within each trained window (1: DRQN's 1-step target; R2D2 uses 5)"""
     stored_state: bool = False
     """start each window from the LSTM state acting held there (R2D2's stored state), not from zeros; it is zero
     at an episode's start either way"""
@@ -169,8 +171,9 @@ if __name__ == "__main__":
                         # the target network runs over the whole window, its own burn-in included
                         next_q, _ = target_network.sequence(data.obs, resets=data.resets, reset_to=data.start_state)
                         next_q = next_q[:, b + 1:]
-                        target = td_target(data.rewards[:, b:].flatten(), data.discounts[:, b:].flatten(),
-                                           next_q.flatten(0, 1))
+                        # n steps of reward, then max_a Q_target; the window's last steps bootstrap sooner
+                        target = window_nstep_target(data.rewards[:, b:], data.discounts[:, b:],
+                                                     next_q.max(dim=2).values, args.n_step).flatten()
                         # burn-in: the first b steps only warm up the online network's state
                         _, state = q_network.sequence(data.obs[:, :b], resets=data.resets[:, :b],
                                                       reset_to=data.start_state)

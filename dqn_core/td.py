@@ -9,6 +9,12 @@ window), so the target is one line whatever the replay does:
 - ``double_td_target(rewards, discounts, next_q_online, next_q_target)``: Double DQN (van Hasselt
   et al. 2016): the online net picks ``a* = argmax_a' Q_online(s', a')``, the target net scores it:
   ``y = R + discount * Q_target(s', a*)``.
+- ``window_nstep_target(rewards, discounts, next_values, n)``: over windows of consecutive steps
+  ``(W, T)`` (sequence replay), the n-step target of each step t from the 1-step rewards and
+  discounts that follow it in its window: ``y_t = sum_{k<m} D_{t,k} r_{t+k} + D_{t,m} V(o_{t+m})``
+  with ``D_{t,k}`` the product of the discounts of steps t .. t+k-1 and ``m = min(n, T - t)``: steps
+  near the window's end bootstrap sooner, from the window's last next observation. ``next_values``
+  ``(W, T)`` holds ``V(o_{t+1})`` at position t. With ``n = 1`` it is ``td_target``'s arithmetic.
 - ``dqn_loss(q_sa, target, kind, weights=None)``: ``"mse"`` (mean squared TD error) or ``"huber"``
   (smooth L1), averaged over the batch, weighted by ``weights`` when given (prioritized replay's
   importance-sampling weights).
@@ -52,6 +58,25 @@ def double_td_target(
     """Double-DQN target: action chosen by the online values, valued by the target values."""
     best = next_q_online.argmax(dim=1, keepdim=True)
     return _bootstrap(rewards, discounts, next_q_target.gather(1, best).squeeze(1))
+
+
+@torch.no_grad()
+def window_nstep_target(rewards: torch.Tensor, discounts: torch.Tensor, next_values: torch.Tensor,
+                        n: int) -> torch.Tensor:
+    """n-step targets ``(W, T)`` over windows of consecutive steps (see the module docstring)."""
+    if n < 1:
+        raise ValueError(f"n-step returns need n >= 1, got {n}")
+    rewards, discounts, next_values = rewards.float(), discounts.float(), next_values.float()
+    steps = rewards.shape[1]
+    returns = torch.zeros_like(rewards)
+    discount = torch.ones_like(rewards)  # D_{t,k}: the product of the discounts of steps t .. t+k-1
+    for k in range(min(n, steps)):
+        # step t's k-th reward, where t + k is still in the window; past the end step t has already bootstrapped
+        returns[:, :steps - k] += discount[:, :steps - k] * rewards[:, k:]
+        discount[:, :steps - k] *= discounts[:, k:]
+    m = torch.clamp(steps - torch.arange(steps, device=rewards.device), max=n)  # steps summed by position t
+    bootstrap = next_values[:, torch.arange(steps, device=rewards.device) + m - 1]  # V(o_{t+m})
+    return returns + discount * bootstrap
 
 
 def dqn_loss(q_sa: torch.Tensor, target: torch.Tensor, kind: str = "mse",

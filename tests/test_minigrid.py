@@ -120,7 +120,8 @@ TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size",
         "--checkpoint-freq", "200", "--device", "cpu"]
 DRQN = ["--sequence-length", "4", "--burn-in", "2", "--lstm-size", "8", "--hidden", "16"]
 FILES = {"dqn_minigrid": ("dqn_minigrid", ["--frame-stack", "2"]), "drqn_minigrid": ("drqn_minigrid", DRQN),
-         "drqn_minigrid-stored-state": ("drqn_minigrid", [*DRQN, "--stored-state"])}
+         "drqn_minigrid-stored-state": ("drqn_minigrid", [*DRQN, "--stored-state"]),
+         "drqn_minigrid-n-step": ("drqn_minigrid", [*DRQN, "--n-step", "3"])}
 
 
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])

@@ -27,7 +27,7 @@ from dqn_core.networks import (
     scaled_pixels,
 )
 from dqn_core.schedules import linear_schedule
-from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target
+from dqn_core.td import categorical_loss, categorical_target, double_td_target, dqn_loss, td_target, window_nstep_target
 from tests.helpers import ATARI_TINY, run_in_process
 
 REWARD = torch.tensor([1.0, 0.0, -1.0])
@@ -520,3 +520,50 @@ def test_rainbow_networks_are_the_plain_torso_under_a_new_head(plain, rainbow, o
     assert net(obs).shape == base(obs).shape == (3, base.n_actions)
     with pytest.raises(TypeError):
         type(base)(*([4, 2] if isinstance(base, QNetwork) else [6, 4]), atoms=51)  # no C51 option on the plain path
+
+
+def _naive_window_nstep(rewards, discounts, next_values, n):
+    """Each step's n-step target by a plain loop, stopping at the window's end."""
+    windows, steps = rewards.shape
+    out = torch.zeros(windows, steps)
+    for w in range(windows):
+        for t in range(steps):
+            total, discount, m = 0.0, 1.0, min(n, steps - t)
+            for k in range(m):
+                total += discount * float(rewards[w, t + k])
+                discount *= float(discounts[w, t + k])
+            out[w, t] = total + discount * float(next_values[w, t + m - 1])
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(windows=st.integers(1, 4), steps=st.integers(1, 12), n=st.integers(1, 15), seed=st.integers(0, 2**31 - 1))
+def test_window_nstep_target_matches_a_naive_loop(windows, steps, n, seed):
+    g = torch.Generator().manual_seed(seed)
+    rewards = torch.randint(-2, 3, (windows, steps), generator=g).float()
+    discounts = torch.full((windows, steps), 0.9)
+    ends = torch.rand(windows, generator=g) < 0.5  # these windows end in a termination: discount 0 at the last step
+    discounts[ends, -1] = 0.0
+    padding = torch.randint(0, steps, (windows,), generator=g)  # left padding, as sequence windows have it
+    for w in range(windows):
+        rewards[w, : padding[w]] = 0.0
+        discounts[w, : padding[w]] = 0.0
+    next_values = torch.randn(windows, steps, generator=g)
+    got = window_nstep_target(rewards, discounts, next_values, n)
+    torch.testing.assert_close(got, _naive_window_nstep(rewards, discounts, next_values, n))
+
+
+def test_window_nstep_target_by_hand_and_its_one_step_case():
+    rewards = torch.tensor([[1.0, 2.0, 3.0]])
+    discounts = torch.tensor([[0.5, 0.5, 0.0]])  # the window ends in a termination
+    next_values = torch.tensor([[10.0, 20.0, 30.0]])  # V(o_1), V(o_2), V(o_3)
+    # n = 2: t=0: 1 + 0.5*2 + 0.25*V(o_2) = 7; t=1: 2 + 0.5*3 + 0*V(o_3) = 3.5; t=2: 3 + 0*V(o_3) = 3
+    assert window_nstep_target(rewards, discounts, next_values, 2).tolist() == [[7.0, 3.5, 3.0]]
+    # n = 3 and more: t=0 sums all three rewards, 1 + 1 + 0.75, and its bootstrap is cut by the termination
+    assert window_nstep_target(rewards, discounts, next_values, 5).tolist() == [[2.75, 3.5, 3.0]]
+    g = torch.Generator().manual_seed(0)
+    r, d, v = torch.randn(3, 7, generator=g), torch.rand(3, 7, generator=g), torch.randn(3, 7, 4, generator=g)
+    one_step = td_target(r.flatten(), d.flatten(), v.flatten(0, 1)).view(3, 7)
+    assert torch.equal(window_nstep_target(r, d, v.max(dim=2).values, 1), one_step)  # bit for bit
+    with pytest.raises(ValueError, match="n >= 1"):
+        window_nstep_target(r, d, v.max(dim=2).values, 0)
