@@ -10,7 +10,8 @@ Every folder under the given paths that holds ``config.json``, ``eval.csv`` and 
 ``train_return``: at each evaluation step, the mean return of the last ``--window`` training episodes
 that ended before it (exploration on), read from the run's TensorBoard log: the protocol of curves
 such as MinAtar's and Dopamine's, which have no separate evaluation. Runs whose
-settings differ only in ``--seed`` (and in where they were written) form one group; a group is named
+settings differ only in ``--seed`` (and in where they were written and what their checkpoints
+hold) form one group; a group is named
 by its training file and by the settings that differ between groups (a setting missing from some
 runs' configs, written before that flag existed, does not count), or by its ``--variant`` name
 when the runs are trials of a sweep with variants. For each (group, env) the
@@ -52,7 +53,9 @@ import tyro
 from dqn_core.errors import UsageError
 from dqn_core.run import install_one_line_errors
 
-IGNORED = {"seed", "run_name", "output_dir", "resume", "device", "exp_name", "env_id"}
+# what a run is called, where it ran, and what its checkpoints hold: none of these changes what it learns
+# (tests/test_resume.py checks the checkpoint flags)
+IGNORED = {"seed", "run_name", "output_dir", "resume", "device", "exp_name", "env_id", "checkpoint_freq", "save_buffer"}
 
 
 @dataclass

@@ -355,3 +355,17 @@ def test_an_env_state_fits_a_fresh_env_whatever_gymnasiums_checker_holds():
         assert state_fits(fresh, saved)
         restore_env_state(fresh, saved)
         assert all(np.array_equal(fresh.step(a)[0], obs) for a, obs in zip((1, 0, 1), expected, strict=True))
+
+
+def test_checkpoints_do_not_change_what_a_run_learns(tmp_path):
+    """scripts/aggregate.py groups runs that differ only in --checkpoint-freq and --save-buffer: they learn alike."""
+    at = CARTPOLE.index("--checkpoint-freq")
+    flags = CARTPOLE[:at] + CARTPOLE[at + 2:]
+    plain = run("algos/dqn_cartpole.py", *flags, "--checkpoint-freq", "0", "--output-dir", str(tmp_path),
+                "--run-name", "a")
+    saving = run("algos/dqn_cartpole.py", *flags, "--checkpoint-freq", "300", "--save-buffer", "--output-dir",
+                 str(tmp_path), "--run-name", "b")
+    assert plain.returncode == 0 and saving.returncode == 0, (plain.stderr + saving.stderr)[-2000:]
+    assert any((tmp_path / "b" / "checkpoints").iterdir())
+    assert same_weights(weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt"))
+    assert (tmp_path / "a" / "eval.csv").read_text() == (tmp_path / "b" / "eval.csv").read_text()
