@@ -54,7 +54,8 @@ from tests.helpers import ATARI, CLASSIC, ROOT, needs, run, run_in_process
 ALIASES = {"algos/dqn_pokemon_red_pyboy.py"}  # runs dqn_pokemon_red.py itself (tests/test_pokemon.py)
 SCRIPTS_WITH_ARGS = sorted({f"algos/{p.name}" for p in (ROOT / "algos").glob("*.py")} - ALIASES
                            | {"scripts/render.py", "scripts/evaluate.py"})
-REQUIRED = {"scripts/render.py": ["--model", "m.pt"], "scripts/evaluate.py": ["--model", "m.pt"]}  # flags a script cannot parse without
+# flags a script cannot parse without
+REQUIRED = {"scripts/render.py": ["--model", "m.pt"], "scripts/evaluate.py": ["--model", "m.pt"]}
 TOY_ENV = "tests.fake_envs:MultiDiscreteToy-v0"  # gym.make imports tests/fake_envs.py, which registers it
 WORKERS = 2  # subprocesses at once: the suite may share a busy machine
 TORCH_ADVICE = ("weights_only set to False", "arbitrary code execution", "will likely succeed")

@@ -182,7 +182,8 @@ def test_minatar_benchmark_averages_seeds_per_label_and_env(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
     sweep = tmp_path / "sweep"
-    trials = {"b1": ("MinAtar/Breakout-v0", 1, [1, 3, 5, 7], 10.0), "b2": ("MinAtar/Breakout-v0", 2, [2, 4, 6, 8], 12.0),
+    trials = {"b1": ("MinAtar/Breakout-v0", 1, [1, 3, 5, 7], 10.0),
+              "b2": ("MinAtar/Breakout-v0", 2, [2, 4, 6, 8], 12.0),
               "a1": ("MinAtar/Asterix-v0", 1, [9, 9, 9, 9], 30.0)}
     for name, (env_id, seed, returns, greedy) in trials.items():
         folder = sweep / "runs" / name
