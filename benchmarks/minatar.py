@@ -11,10 +11,10 @@ step: the mean return of the last 100 training episodes before it, with explorat
 protocol of MinAtar's published curves: a moving average over 100 episodes, epsilon 0.1 by then),
 the greedy evaluation (``eval.csv``), and the run's wall time and steps per second (the last line
 of the trial's log; for a resumed run that line times the part after the last resume, and
-``wall_from_step`` says from which step). Beside them, the published DQN value at the same frame count, read off the
-MinAtar README's learning curves (``img/learning_curves.gif``, kenjyoung/MinAtar; 30 seeds). Writes
-``benchmarks/results/<--name>.json`` with the machine it ran on, and ``<--name>.png`` beside it: per
-env, each run's two curves and the published values.
+``wall_from_step`` says from which step). Beside them, the published DQN value at the same frame
+count, read off the MinAtar README's learning curves (``img/learning_curves.gif``,
+kenjyoung/MinAtar; 30 seeds). Writes ``benchmarks/results/<--name>.json`` with the machine it ran
+on, and ``<--name>.png`` beside it: per env, each run's two curves and the published values.
 
 ``--include`` adds the runs of earlier results files (this script's JSON) to the table and the plot, so that seeds run
 in several sweeps, some of whose folders are gone, are read together:
