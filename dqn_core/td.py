@@ -74,8 +74,8 @@ def window_nstep_target(rewards: torch.Tensor, discounts: torch.Tensor, next_val
         # step t's k-th reward, where t + k is still in the window; past the end step t has already bootstrapped
         returns[:, :steps - k] += discount[:, :steps - k] * rewards[:, k:]
         discount[:, :steps - k] *= discounts[:, k:]
-    m = torch.clamp(steps - torch.arange(steps, device=rewards.device), max=n)  # steps summed by position t
-    bootstrap = next_values[:, torch.arange(steps, device=rewards.device) + m - 1]  # V(o_{t+m})
+    t = torch.arange(steps, device=rewards.device)
+    bootstrap = next_values[:, t + torch.clamp(steps - t, max=n) - 1]  # V(o_{t+m}), m = min(n, T - t)
     return returns + discount * bootstrap
 
 
