@@ -165,7 +165,8 @@ def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads((tmp_path / "t.json").read_text())
     (row,) = result["runs"]["cartpole"]
-    assert row["learning_cpu_s"] > 0 and row["learning_sps_cpu"] == pytest.approx(300 / row["learning_cpu_s"], rel=0.01)
+    cpu_s = row["learning_cpu_s"]  # written to 0.01 s, so the rate it implies has a rounding band
+    assert cpu_s > 0.005 and 300 / (cpu_s + 0.005) - 0.05 <= row["learning_sps_cpu"] <= 300 / (cpu_s - 0.005) + 0.05
     assert result["summary"]["cartpole"]["command"] == "algos/dqn_cartpole.py --train-frequency 1"
     bad = run("benchmarks/learning_cpu.py", "--variant", "algos/nothing.py", "--output-dir", str(tmp_path),
               timeout=120)
