@@ -218,3 +218,32 @@ def test_minatar_benchmark_averages_seeds_per_label_and_env(tmp_path):
     speed = next(r for r in result["runs"] if r["run"] == "b1")
     assert (speed["wall_s"], speed["learning_sps"]) == (4.0, 40)
     assert (tmp_path / "out" / "t.png").is_file()
+
+
+@needs("matplotlib")
+def test_pong_seeds_tables_each_step_all_seeds_reached_beside_the_reference(tmp_path):
+    """benchmarks/pong_seeds.py: per step each seed's greedy mean; mean and std (ddof 0) only where every seed has
+    the step; the reference's value beside it; a single seed or a missing eval.csv is one error line."""
+    import json
+
+    evals = {"s0": [(250, -21.0), (500, -5.0), (750, 20.0)], "s1": [(250, -19.0), (500, 3.0)],
+             "ref": [(250, -21.0), (500, -4.2)]}
+    for name, rows in evals.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "eval.csv").write_text("step,mean_return,std_return,mean_length,episodes\n" + "".join(
+            f"{step},{value},1.0,900,5\n" for step, value in rows))
+    done = run("benchmarks/pong_seeds.py", str(tmp_path / "s0"), str(tmp_path / "s1"), "--reference",
+               str(tmp_path / "ref"), "--name", "t", "--output-dir", str(tmp_path / "out"), timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = json.loads((tmp_path / "out" / "t.json").read_text())["table"]
+    assert [row["step"] for row in table] == [250, 500, 750]
+    assert (table[0]["mean"], table[0]["std"]) == (-20.0, 1.0) and (table[1]["mean"], table[1]["std"]) == (-1.0, 4.0)
+    assert "mean" not in table[2] and table[2]["seeds"] == {"s0": 20.0, "s1": None}
+    lines = (tmp_path / "out" / "t.md").read_text().splitlines()
+    assert lines[3] == "| 500 | -5.0 | +3.0 | **-1.0 +- 4.0** | -4.2 |" and lines[4] == "| 750 | +20.0 | - | - | - |"
+    assert (tmp_path / "out" / "t.png").is_file()
+    for bad, says in ((["s0"], "give at least two seeds"), (["s0", "nothing"], "nothing/eval.csv does not exist")):
+        failed = run("benchmarks/pong_seeds.py", *[str(tmp_path / b) for b in bad], "--output-dir",
+                     str(tmp_path / "bad"), timeout=120)
+        assert failed.returncode != 0 and says in failed.stderr and len(failed.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
