@@ -1,7 +1,7 @@
 """Several seeds of one Atari run beside a reference run: a table per evaluation step and one curve.
 
     python benchmarks/pong_seeds.py docs/pong/ours_seed0 docs/pong/ours_seed1 docs/pong/ours_seed2 \\
-        --reference docs/pong/textbook_SB3 --name pong_dqn_3seeds
+        --reference docs/pong/textbook_SB3 --name pong_dqn_seeds
 
 Each folder holds the ``eval.csv`` a training file writes (or one typed in, as the textbook's table
 is); a folder's name labels its column. At every evaluation step that all the seeds reached, the
