@@ -52,6 +52,9 @@ class Args:
     view_size: within(int, 3, 15) = 7
     """side of the agent's square view, odd (MiniGrid's 7; 3 makes MemoryS9 demand memory: the cue is out of view
     long before the choice)"""
+    one_hot: bool = False
+    """each view cell's object, colour and state as one-hot codes, not MiniGrid's integers (a key and a ball are then
+    two categories, not the numbers 5 and 6)"""
     hidden: tuple[int, ...] = (64,)
     """sizes of the MLP encoder's hidden layers (before the LSTM), each in [1, 4096]"""
     lstm_size: within(int, 1, 4096) = 64
@@ -117,7 +120,8 @@ if __name__ == "__main__":
 
     def make_env(seed: int):
         # one view per step: the LSTM remembers
-        return make_minigrid_env(args.env_id, seed, n_actions=args.n_actions, view_size=args.view_size)
+        return make_minigrid_env(args.env_id, seed, n_actions=args.n_actions, view_size=args.view_size,
+                                 one_hot=args.one_hot)
 
     env, eval_env = make_env(args.seed), make_env(args.seed + 10_000)
     obs_shape, n_actions = env.observation_space.shape, int(env.action_space.n)

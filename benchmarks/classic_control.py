@@ -60,8 +60,9 @@ def machine() -> dict[str, str]:
                    if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch": torch.__version__, "python": platform.python_version(),
-            "date": time.strftime("%Y-%m-%d")}
+    # the vector unit torch's CPU kernels use (AVX512 or AVX2 on x86): two VMs with the same "cpu" name can differ
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "simd": torch.backends.cpu.get_cpu_capability(),
+            "torch": torch.__version__, "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
 
 
 def pyplot():

@@ -60,6 +60,25 @@ def test_a_smaller_view_hides_the_cue_that_the_default_view_shows():
         make_minigrid_env(ENV, view_size=4)
 
 
+def test_the_one_hot_view_is_each_cell_code_as_a_one_hot_block():
+    plain = make_minigrid_env("MiniGrid-MemoryS9-v0", seed=0, view_size=3)
+    one_hot = make_minigrid_env("MiniGrid-MemoryS9-v0", seed=0, view_size=3, one_hot=True)
+    assert one_hot.observation_space.shape == (180,) and one_hot.observation_space.high.max() == 1
+    rng = np.random.default_rng(0)
+    for episode in range(5):
+        a, _ = plain.reset(seed=episode)
+        b, _ = one_hot.reset(seed=episode)
+        for _ in range(60):  # random play shows walls, floor, both objects and unseen cells
+            naive = np.concatenate([np.concatenate([np.eye(11)[cell[0]], np.eye(6)[cell[1]], np.eye(3)[cell[2]]])
+                                    for cell in a.reshape(9, 3)])
+            assert b.dtype == np.uint8 and np.array_equal(b, naive)
+            action = int(rng.integers(3))
+            a, _, terminated, truncated, _ = plain.step(action)
+            b, _, _, _, _ = one_hot.step(action)
+            if terminated or truncated:
+                break
+
+
 def test_bad_ids_and_a_missing_package_are_one_line(monkeypatch):
     with pytest.raises(UsageError, match="MiniGrid-\\* ids"):
         make_minigrid_env("CartPole-v1")
@@ -121,7 +140,8 @@ TINY = ["--total-timesteps", "400", "--learning-starts", "100", "--buffer-size",
 DRQN = ["--sequence-length", "4", "--burn-in", "2", "--lstm-size", "8", "--hidden", "16"]
 FILES = {"dqn_minigrid": ("dqn_minigrid", ["--frame-stack", "2"]), "drqn_minigrid": ("drqn_minigrid", DRQN),
          "drqn_minigrid-stored-state": ("drqn_minigrid", [*DRQN, "--stored-state"]),
-         "drqn_minigrid-n-step": ("drqn_minigrid", [*DRQN, "--n-step", "3"])}
+         "drqn_minigrid-n-step": ("drqn_minigrid", [*DRQN, "--n-step", "3"]),
+         "drqn_minigrid-one-hot": ("drqn_minigrid", [*DRQN, "--one-hot"])}
 
 
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])
