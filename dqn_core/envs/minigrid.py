@@ -11,7 +11,8 @@ succeeds about half the time at best.
   the map and not the mission text. With ``one_hot`` each cell's three codes become one-hot blocks
   (11 + 6 + 3 = 20 zeros and ones a cell: 180 for 3x3), so that a key and a ball differ as two
   categories, not as the numbers 5 and 6 in one input. Actions are the env's first ``n_actions`` ones
-  (3: turn left, turn right, forward, all a Memory task needs; 7: every MiniGrid action). The last step of an episode adds ``episode_extras``: ``success`` (a positive reward), ``failure`` (it
+  (3: turn left, turn right, forward, all a Memory task needs; 7: every MiniGrid action). The last
+  step of an episode adds ``episode_extras``: ``success`` (a positive reward), ``failure`` (it
   ended on the wrong object) and ``timeout`` (MiniGrid's step limit), one of them 1, so evaluations
   report the three rates.
 - ``make_minigrid_env(env_id, seed=None, *, frame_stack=1, n_actions=3, view_size=7, one_hot=False,
