@@ -59,6 +59,9 @@ class Args:
     """sizes of the MLP encoder's hidden layers (before the LSTM), each in [1, 4096]"""
     lstm_size: within(int, 1, 4096) = 64
     """units of the LSTM cell"""
+    forget_bias: within(float, -10, 10) = 0.0
+    """added to the LSTM's forget-gate bias at initialization (0: torch's init, a forget gate near 0.5 that halves the
+    cell's content every step; 1: Keras's and TensorFlow's default, which keeps what the cell saw longer)"""
     sequence_length: within(int, 1, 1000) = 20
     """steps of each replayed window that are trained on"""
     burn_in: within(int, 0, 1000) = 10
@@ -126,7 +129,8 @@ if __name__ == "__main__":
     env, eval_env = make_env(args.seed), make_env(args.seed + 10_000)
     obs_shape, n_actions = env.observation_space.shape, int(env.action_space.n)
 
-    q_network = RecurrentQNetwork(n_actions, obs_shape, hidden=args.hidden, lstm_size=args.lstm_size, device=device)
+    q_network = RecurrentQNetwork(n_actions, obs_shape, hidden=args.hidden, lstm_size=args.lstm_size,
+                                  forget_bias=args.forget_bias, device=device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

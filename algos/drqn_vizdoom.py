@@ -55,6 +55,9 @@ class Args:
     """height and width of the grayscale frames, each in [36, 1024] (the Nature CNN needs 36x36 at least)"""
     lstm_size: within(int, 1, 4096) = 256
     """units of the LSTM cell after the Nature torso"""
+    forget_bias: within(float, -10, 10) = 0.0
+    """added to the LSTM's forget-gate bias at initialization (0: torch's init, a forget gate near 0.5 that halves the
+    cell's content every step; 1: Keras's and TensorFlow's default, which keeps what the cell saw longer)"""
     sequence_length: within(int, 1, 1000) = 10
     """steps of each replayed window that are trained on"""
     burn_in: within(int, 0, 1000) = 5
@@ -123,7 +126,7 @@ if __name__ == "__main__":
 
     obs_shape = env.observation_space.shape  # (1, H, W)
     q_network = RecurrentQNetwork(n_actions, obs_shape, encoder="nature_cnn", hidden=(), lstm_size=args.lstm_size,
-                                  device=device)
+                                  forget_bias=args.forget_bias, device=device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

@@ -39,9 +39,12 @@ noisy=True, sigma0=0.5``; the torso is the plain one, the head is new:
 
 DRQN's (``drqn_*`` files):
 
-- ``RecurrentQNetwork(n_actions, obs_shape, encoder="mlp", hidden=(128,), lstm_size=128, ...)``: DRQN
-  (Hausknecht & Stone 2015): an encoder (an MLP over the flattened observation, or the Nature torso
+- ``RecurrentQNetwork(n_actions, obs_shape, encoder="mlp", hidden=(128,), lstm_size=128, forget_bias=0.0, ...)``:
+  DRQN (Hausknecht & Stone 2015): an encoder (an MLP over the flattened observation, or the Nature torso
   for ``(C, H, W)`` uint8 frames, scaled by 1/255) -> a one-layer LSTM -> a linear Q head, per step.
+  ``forget_bias`` is added to the LSTM's forget-gate bias at initialization (torch draws it near 0, a forget
+  gate near 0.5 that halves what the cell holds every step; 1.0 is Keras's and TensorFlow's default, after
+  Gers et al. 2000 and Jozefowicz et al. 2015), so that early in training the cell keeps what it saw for longer.
   ``sequence(obs, state, resets)`` runs ``(B, T, *obs_shape)`` and returns ``(B, T, n_actions)`` and
   the final state; ``resets`` ``(B, T)`` zeroes the state before the steps where it is 1 (an
   episode's start). ``step(obs, state)`` is one step ``(B, *obs_shape)``; ``initial_state(batch)``
@@ -399,7 +402,7 @@ class RecurrentQNetwork(nn.Module):
     recurrent = True
 
     def __init__(self, n_actions: int, obs_shape: Sequence[int], encoder: str = "mlp", hidden: Sequence[int] = (128,),
-                 lstm_size: int = 128, device: str | torch.device = "cpu"):
+                 lstm_size: int = 128, forget_bias: float = 0.0, device: str | torch.device = "cpu"):
         super().__init__()
         obs_shape = [int(d) for d in obs_shape]
         self.config = {"kind": "recurrent", "n_actions": n_actions, "obs_shape": obs_shape, "encoder": encoder,
@@ -421,6 +424,8 @@ class RecurrentQNetwork(nn.Module):
             raise ValueError(f"unknown encoder {encoder!r}: mlp or nature_cnn")
         self.encoder = nn.Sequential(*layers)
         self.lstm = nn.LSTM(width, lstm_size, batch_first=True)
+        with torch.no_grad():  # torch's gate order is input, forget, cell, output
+            self.lstm.bias_ih_l0[lstm_size:2 * lstm_size] += forget_bias
         self.head = OutputLinear(lstm_size, n_actions)
         self.to(device)
         self.register_load_state_dict_pre_hook(_lstm_cell_names)

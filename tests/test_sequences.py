@@ -228,6 +228,27 @@ def test_sequence_equals_a_python_loop_over_an_lstm_cell_with_random_resets(data
     torch.testing.assert_close((h, c), (ref_h, ref_c))
 
 
+def test_the_forget_bias_raises_only_the_forget_gate_and_the_cell_keeps_more():
+    torch.manual_seed(0)
+    plain = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
+    torch.manual_seed(0)
+    biased = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4, forget_bias=1.0)
+    for name, value in plain.state_dict().items():  # the same draw of every weight, but for 1.0 on forget gates
+        expected = value.clone()
+        if name == "lstm.bias_ih_l0":
+            expected[4:8] += 1.0  # torch's gate order: input, forget, cell, output
+        torch.testing.assert_close(biased.state_dict()[name], expected)
+    # one observation, then zeros: the cell state of the biased network decays more slowly
+    obs = torch.zeros(64, 10, 5)
+    obs[:, 0] = torch.randn(64, 5) * 3
+    kept = {}
+    with torch.no_grad():
+        for label, net in (("plain", plain), ("biased", biased)):
+            baseline = net.sequence(torch.zeros(64, 10, 5))[1][1]  # what the cell holds without the observation
+            kept[label] = (net.sequence(obs)[1][1] - baseline).abs().mean().item()
+    assert kept["biased"] > 2 * kept["plain"]
+
+
 def test_a_model_file_from_the_lstm_cell_network_still_loads():
     """Earlier versions stored the LSTM as an ``nn.LSTMCell`` (``lstm.weight_ih``, ...): the same weights, renamed."""
     net = RecurrentQNetwork(3, (5,), hidden=(6,), lstm_size=4)
