@@ -3,8 +3,9 @@
     python scripts/aggregate.py sweeps/<sweep name> --output results/ablation
     python scripts/aggregate.py runs/ --output summary
 
-Every folder under the given paths that holds ``config.json``, ``eval.csv`` and ``final_model.pt``
-(a finished run; unfinished ones are counted and left out) is a run. ``--metric`` picks the number:
+Every folder under the given paths that holds ``config.json`` and ``eval.csv`` of a finished run is a run: one
+with ``final_model.pt``, or whose ``eval.csv`` reaches the config's ``total_timesteps`` (a run's files copied
+without its model, as under ``docs/``); unfinished ones are counted and left out. ``--metric`` picks the number:
 ``mean_return`` from ``eval.csv`` (greedy evaluation episodes), an episode extra from
 ``eval_extras.csv`` (``success`` on MiniGrid, ``crafter_score``, ``unique_positions``), or
 ``train_return``: at each evaluation step, the mean return of the last ``--window`` training episodes
@@ -96,6 +97,14 @@ def windowed(steps: np.ndarray, returns: np.ndarray, at: np.ndarray, window: int
     return np.array([returns[max(0, end - window):end].mean() if end else np.nan for end in ends])
 
 
+def finished(folder: Path, config: dict) -> bool:
+    if (folder / "final_model.pt").is_file():
+        return True
+    with (folder / "eval.csv").open() as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f) if r.get("step")]
+    return "total_timesteps" in config and bool(steps) and max(steps) >= int(config["total_timesteps"])
+
+
 def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) -> list[dict]:
     runs, unfinished = [], 0
     table = "eval_extras.csv" if metric not in ("mean_return", "train_return") else "eval.csv"
@@ -105,7 +114,8 @@ def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) 
             eval_csv = config.parent / table
             if not (config.parent / "eval.csv").is_file():
                 continue
-            if not (config.parent / "final_model.pt").is_file():
+            settings = json.loads(config.read_text())
+            if not finished(config.parent, settings):
                 unfinished += 1
                 continue
             rows = []
@@ -117,10 +127,10 @@ def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) 
                 values = np.array([float(r[column]) for r in rows])
                 if metric == "train_return":
                     values = windowed(*training_returns(config.parent), steps, window)
-                runs.append({"folder": config.parent, "config": json.loads(config.read_text()),
+                runs.append({"folder": config.parent, "config": settings,
                              "steps": steps, "returns": values})
     if unfinished:
-        print(f"left out {unfinished} unfinished run(s) (no final_model.pt yet)")
+        print(f"left out {unfinished} unfinished run(s) (no final_model.pt, no evaluation at total_timesteps)")
     if not runs:
         raise UsageError(f"no finished run folders with {metric} in {table} under {', '.join(paths)}")
     return runs

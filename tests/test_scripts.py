@@ -110,9 +110,16 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
         for seed, final in by_seed.items():
             folder = tmp_path / "runs" / f"{env_id}__{seed}"
             folder.mkdir(parents=True)
-            (folder / "config.json").write_text(json.dumps({"exp_name": "g", "env_id": env_id, "seed": seed}))
+            (folder / "config.json").write_text(json.dumps({"exp_name": "g", "env_id": env_id, "seed": seed,
+                                                            "total_timesteps": 100}))
             (folder / "eval.csv").write_text(f"step,mean_return,std_return,mean_length,episodes\n100,{final},0,5,10\n")
-            (folder / "final_model.pt").write_bytes(b"")
+            if seed != 2:  # a run copied without its model is finished when it evaluated at total_timesteps
+                (folder / "final_model.pt").write_bytes(b"")
+    cut = tmp_path / "runs" / "GameA-v0__4"  # and one that stopped before them is left out
+    cut.mkdir()
+    (cut / "config.json").write_text(json.dumps({"exp_name": "g", "env_id": "GameA-v0", "seed": 4,
+                                                 "total_timesteps": 200}))
+    (cut / "eval.csv").write_text("step,mean_return,std_return,mean_length,episodes\n100,9.0,0,5,10\n")
     scores = tmp_path / "scores.json"
     scores.write_text(json.dumps({"envs": {"GameA-v0": {"random": 0, "human": 10, "REF": 10},
                                            "GameB-v0": {"random": 100, "human": 200, "REF": 150},
@@ -121,6 +128,7 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
     done = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output", str(out),
                "--resamples", "200", timeout=400)
     assert done.returncode == 0, done.stderr
+    assert "left out 1 unfinished run(s)" in done.stdout
     normalized = (tmp_path / "agg" / "t_normalized.md").read_text()
     assert "| GameA-v0 | g | 5.0, 10.0, 0.0 | 5.0 +- 4.1 | 0.500 | 10 | 0 | 10 |" in normalized
     assert "| GameB-v0 | g | 150.0, 100.0, 300.0 | 183.3 +- 85.0 | 0.833 | 150 | 100 | 200 |" in normalized
