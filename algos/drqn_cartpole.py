@@ -64,6 +64,9 @@ class Args:
     stored_state: bool = False
     """start each window from the LSTM state acting held there (R2D2's stored state), not from zeros; it is zero
     at an episode's start either way"""
+    episode_chunks: bool = False
+    """replay each episode as chunks of --sequence-length steps from its start, drawn uniformly (R2D2's fixed
+    sequences): every step is trained equally often, an episode's last one too; otherwise windows end at any step"""
     total_timesteps: within(int, 1) = 100_000
     """environment steps to train for"""
     learning_rate: within(float, 0, above=True) = 2.5e-4
@@ -125,7 +128,7 @@ if __name__ == "__main__":
 
     rb = SequenceReplayBuffer(args.buffer_size, (obs_dim,), np.float32, length=args.sequence_length,
                               burn_in=args.burn_in, gamma=args.gamma, device=device, seed=args.seed,
-                              state_size=args.lstm_size if args.stored_state else 0)
+                              state_size=args.lstm_size if args.stored_state else 0, chunks=args.episode_chunks)
     lstm_state = HiddenState(q_network)  # the LSTM state while acting: what the agent remembers of this episode
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.

@@ -141,7 +141,8 @@ DRQN = ["--sequence-length", "4", "--burn-in", "2", "--lstm-size", "8", "--hidde
 FILES = {"dqn_minigrid": ("dqn_minigrid", ["--frame-stack", "2"]), "drqn_minigrid": ("drqn_minigrid", DRQN),
          "drqn_minigrid-stored-state": ("drqn_minigrid", [*DRQN, "--stored-state"]),
          "drqn_minigrid-n-step": ("drqn_minigrid", [*DRQN, "--n-step", "3"]),
-         "drqn_minigrid-one-hot-forget-bias": ("drqn_minigrid", [*DRQN, "--one-hot", "--forget-bias", "1"])}
+         "drqn_minigrid-one-hot-forget-bias-chunks": ("drqn_minigrid", [*DRQN, "--one-hot", "--forget-bias", "1",
+                                                                    "--episode-chunks"])}
 
 
 @pytest.mark.parametrize("with_buffer", [True, False], ids=["saved-buffer", "no-buffer"])

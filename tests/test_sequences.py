@@ -127,6 +127,45 @@ def test_windows_match_a_naive_replay_of_the_stream(capacity, length, burn_in, m
     check(buffer, naive)
 
 
+@settings(max_examples=40, deadline=None)
+@given(capacity=st.integers(2, 60), length=st.integers(1, 8), burn_in=st.integers(0, 5),
+       mean_episode=st.floats(1.0, 30.0), laps=st.floats(0.2, 4.0), seed=st.integers(0, 2**31))
+def test_chunks_are_drawn_uniformly_and_train_exactly_their_steps(capacity, length, burn_in, mean_episode, laps,
+                                                                   seed):
+    """chunks=True against the naive stream: each episode cut into chunks of ``length`` steps from its start; a
+    drawn window is the naive window ending at its chunk's last stored step, trained only on the chunk; every
+    chunk whose first step is stored is drawn, about equally often."""
+    capacity = max(capacity, length + 1)
+    rng = np.random.default_rng(seed)
+    buffer = SequenceReplayBuffer(capacity, (3,), length=length, burn_in=burn_in, gamma=0.9, seed=seed, chunks=True)
+    naive = NaiveStream(capacity)
+    play(rng, buffer, naive, max(1, int(laps * capacity)), mean_episode)
+    stored = [s for s in naive.steps if naive.stored(s["obs"])]
+    chunks: dict[tuple[int, int], list[dict]] = {}
+    for step in stored:
+        chunks.setdefault((step["episode"], step["k"] // length), []).append(step)
+    chunks = {key: steps for key, steps in chunks.items() if steps[0]["k"] % length == 0}  # its first step stored
+    draws = 200 * len(chunks)
+    batch = buffer.sample(draws)
+    by_obs = {s["obs"]: s for s in stored}
+    seen: dict[tuple[int, int], int] = {}
+    for row in range(draws):
+        last = by_obs[decode(batch.obs[row, buffer.window - 1].numpy())]
+        key = (last["episode"], last["k"] // length)
+        assert key in chunks and last is chunks[key][-1]
+        expected = naive_window(naive, last, length, burn_in, 0.9)
+        expected.pop("first_id")
+        trained_from = chunks[key][0]["k"]
+        ks = np.array([by_obs[i]["k"] if i in by_obs else -1 for i in map(decode, batch.obs[row, :-1].numpy())])
+        expected["mask"] = expected["mask"] * (ks >= trained_from)
+        for name, value in expected.items():
+            np.testing.assert_array_equal(getattr(batch, name)[row].numpy(), value, err_msg=name)
+        assert expected["mask"].sum() == len(chunks[key])  # the chunk's steps, each once
+        seen[key] = seen.get(key, 0) + 1
+    assert set(seen) == set(chunks)
+    assert max(seen.values()) < 2.5 * min(seen.values())  # uniform over chunks: 200 expected each
+
+
 def test_a_window_by_hand():
     """Episode A: 3 steps, terminated; episode B: 2 steps so far. Length 2, burn-in 1, capacity 10."""
     buffer = SequenceReplayBuffer(10, (3,), length=2, burn_in=1, gamma=0.5)

@@ -10,7 +10,14 @@ one more slot for its last observation (the true last one, also after a truncati
 stored step are about one observation (``nbytes``). ``add`` writes ``obs`` only at an episode's
 start; later it must be the previous call's ``next_obs`` (as it always is in a training loop).
 
-**A window.** ``sample`` draws the window's last step uniformly among the stored steps. The window
+**A window.** ``sample`` draws the window's last step uniformly among the stored steps. With
+``chunks=True`` it draws instead, uniformly, one of the chunks that cut each episode into ``length``
+steps from its start (steps 0..length-1, length..2 length-1, ...; the last one shorter), and trains on
+that chunk's steps only: every stored step is trained equally often (but those of the oldest chunk once
+its first step is overwritten: it is no longer drawn), an episode's last step (where a
+sparse reward comes) as often as its first, and an episode shorter than ``length`` is one whole window
+(R2D2's fixed sequences, Kapturowski et al. 2019, without priorities). Windows ending at any step
+train an episode's last step once for every ``length`` times they train an early one. The window
 is ``T = burn_in + length`` steps that end there, never reaching into an earlier episode or into
 overwritten slots: when fewer steps precede it, the window is shorter and the real steps are
 right-aligned after padding (zeros, mask 0). Arrays, with ``W`` windows:
@@ -20,6 +27,7 @@ right-aligned after padding (zeros, mask 0). Arrays, with ``W`` windows:
 - ``actions`` (int64), ``rewards``, ``discounts`` (gamma, or 0 after a termination) ``(W, T)``;
 - ``mask`` ``(W, T)``: 1 for a real step at position >= ``burn_in`` (a step to train on), else 0;
   the first ``burn_in`` positions only warm up the recurrent state (R2D2, Kapturowski et al. 2019);
+  with ``chunks`` also 0 for the real steps before the chunk (a short last chunk's window reaches back);
 - ``resets`` ``(W, T + 1)``: 1 at the window's first real position: the recurrent state is zero
   there, or ``start_state`` (exact at an episode's start, an approximation the burn-in softens
   elsewhere);
@@ -64,16 +72,18 @@ class SequenceReplayBuffer:
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.dtype | type = np.uint8,
                  length: int = 8, burn_in: int = 0, gamma: float = 0.99, device: str | torch.device = "cpu",
-                 seed: int | None = None, state_size: int = 0):
+                 seed: int | None = None, state_size: int = 0, chunks: bool = False):
         if capacity < 2:
             raise ValueError(f"a sequence buffer needs capacity >= 2 (a step and its next observation), got {capacity}")
         if length < 1 or burn_in < 0:
             raise ValueError(f"sequence length must be >= 1 and burn-in >= 0, got {length} and {burn_in}")
         if state_size < 0:
             raise ValueError(f"state_size must be >= 0 (0: no stored state), got {state_size}")
+        if chunks and capacity <= length:
+            raise ValueError(f"chunks of {length} steps need a capacity above {length}, got {capacity}")
         check_memory(capacity, lambda c: self.memory_needed(c, obs_shape, obs_dtype, state_size))
         self.capacity, self.length, self.burn_in, self.gamma = capacity, length, burn_in, gamma
-        self.state_size = state_size
+        self.state_size, self.chunks = state_size, chunks
         self.window = burn_in + length
         self.device = torch.device(device)
         self.rng = np.random.default_rng(seed)
@@ -153,6 +163,8 @@ class SequenceReplayBuffer:
     def sample(self, batch_size: int) -> SequenceBatch:
         if self.steps == 0:
             raise ValueError("cannot sample from an empty sequence buffer")
+        if self.chunks:
+            return self._sample_chunks(batch_size)
         last = np.empty(0, dtype=np.int64)
         while len(last) < batch_size:  # uniform over stored slots, keeping those that hold a step
             offsets = self.rng.integers(self.stored, size=2 * (batch_size - len(last)) + 1)
@@ -160,8 +172,22 @@ class SequenceReplayBuffer:
             last = np.concatenate([last, slots[self.is_step[slots]]])
         return self.get(last[:batch_size])
 
-    def get(self, last: np.ndarray) -> SequenceBatch:
-        """The windows ending at the step slots ``last``."""
+    def _sample_chunks(self, batch_size: int) -> SequenceBatch:
+        slots = (self._oldest() + np.arange(self.stored)) % self.capacity
+        # a chunk whose first step was overwritten is no longer drawn (capacity > length keeps one at least)
+        starts = slots[self.is_step[slots] & (self.t_in_episode[slots] % self.length == 0)]
+        first = self.rng.choice(starts, size=batch_size)
+        # the chunk goes on while the next slots hold steps of the same episode (and are not past the newest)
+        ahead = (first[:, None] + np.arange(self.length)) % self.capacity
+        same = (self.is_step[ahead] & (self.t_in_episode[ahead] == self.t_in_episode[first][:, None] + np.arange(
+            self.length)) & ((ahead - self._oldest()) % self.capacity < self.stored))
+        n = np.cumprod(same, axis=1).sum(axis=1)
+        last = (first + n - 1) % self.capacity
+        return self.get(last, trained_from=self.t_in_episode[first])
+
+    def get(self, last: np.ndarray, trained_from: np.ndarray | None = None) -> SequenceBatch:
+        """The windows ending at the step slots ``last``; ``trained_from`` (per window, an index in the episode):
+        only the steps from there on are trained (mask 1)."""
         last = np.asarray(last, dtype=np.int64)
         n = self._window_lengths(last)
         positions = np.arange(self.window + 1)
@@ -173,7 +199,10 @@ class SequenceReplayBuffer:
         actions = np.where(real_steps, self.actions[steps], 0)
         rewards = np.where(real_steps, self.rewards[steps], 0.0).astype(np.float32)
         discounts = np.where(real_steps & ~self.terminated[steps], self.gamma, 0.0).astype(np.float32)
-        mask = (real_steps & (positions[None, :-1] >= self.burn_in)).astype(np.float32)
+        mask = real_steps & (positions[None, :-1] >= self.burn_in)
+        if trained_from is not None:
+            mask &= self.t_in_episode[steps] >= np.asarray(trained_from)[:, None]
+        mask = mask.astype(np.float32)
         resets = (positions[None, :] == (self.window - n)[:, None]).astype(np.float32)
         to = self._to_torch
         start_state = None
