@@ -173,10 +173,15 @@ class SequenceReplayBuffer:
         return self.get(last[:batch_size])
 
     def _sample_chunks(self, batch_size: int) -> SequenceBatch:
-        slots = (self._oldest() + np.arange(self.stored)) % self.capacity
-        # a chunk whose first step was overwritten is no longer drawn (capacity > length keeps one at least)
-        starts = slots[self.is_step[slots] & (self.t_in_episode[slots] % self.length == 0)]
-        first = self.rng.choice(starts, size=batch_size)
+        # uniform over stored slots, keeping the chunks' first steps (at least one in every length + 1 slots, as
+        # capacity > length); a chunk whose first step was overwritten is no longer drawn
+        first = np.empty(0, dtype=np.int64)
+        while len(first) < batch_size:
+            offsets = self.rng.integers(self.stored, size=2 * (self.length + 1) * (batch_size - len(first)))
+            slots = (self._oldest() + offsets) % self.capacity
+            keep = self.is_step[slots] & (self.t_in_episode[slots] % self.length == 0)
+            first = np.concatenate([first, slots[keep]])
+        first = first[:batch_size]
         # the chunk goes on while the next slots hold steps of the same episode (and are not past the newest)
         ahead = (first[:, None] + np.arange(self.length)) % self.capacity
         same = (self.is_step[ahead] & (self.t_in_episode[ahead] == self.t_in_episode[first][:, None] + np.arange(

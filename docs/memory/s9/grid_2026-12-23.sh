@@ -4,6 +4,8 @@
 # 1e-3, then R2D2-style chunks instead of windows ending at any step); seeds 2 and 3 of the lr 1e-3 setting. Then each
 # final model is evaluated again on 50 episodes, and split by start position (experiments/memory_starts.py, E9).
 # The one-hot run was stopped after its 175k evaluation (its E9 split is of the 150k checkpoint).
+# The chunks run ran at commit fd51fc5, whose sampler drew the same distribution from another random stream (it
+# scanned the whole buffer for chunk starts); with later code it does not repeat bit for bit.
 # Run from the repository root: bash docs/memory/s9/grid_2026-12-23.sh
 set -e
 export OMP_NUM_THREADS=1
