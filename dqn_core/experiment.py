@@ -18,7 +18,7 @@ variant adds: a schedule, a priority tree), a ``numpy.random.Generator``, or a g
 saved as the model; ``"buffer"`` is written only with ``--save-buffer``; ``"env"`` is restored only
 together with the buffer, when its family can be captured at all (Atari, classic control): a
 resume without a saved buffer starts a new episode (the frame buffer needs episode starts), and
-``run.env_restored`` tells the loop which; ``begin()`` hands the loop that episode's observation,
+``experiment.env_restored`` tells the loop which; ``begin()`` hands the loop that episode's observation,
 and a resume without a buffer learns only once ``min(learning_starts, buffer_size)`` new
 transitions are in. A restored buffer whose env could not be restored gets
 ``end_episode()``. Besides its parts, a checkpoint holds the step, the args, the network config,

@@ -246,8 +246,8 @@ def clip_grad_norm(parameters: Iterable[torch.nn.Parameter], max_norm: float) ->
 
     The same numbers as ``torch.nn.utils.clip_grad_norm_``, which multiplies every gradient by
     ``min(1, max_norm / (norm + 1e-6))`` even when that factor is exactly 1. On the CPU the product is
-    skipped then: in benchmarks/loop_profile.py's Pong run the clip took 0.62 ms per training cycle,
-    against 1.02 with torch's in an earlier profile (the README's speed section). On a GPU the test
+    skipped then: in experiments/loop_profile.py's Pong run the clip took 0.62 ms per training cycle,
+    against 1.02 with torch's in an earlier profile (docs/measurements.md, "Next to CleanRL and SB3"). On a GPU the test
     would make the host wait for the norm, so there it always multiplies, as torch does."""
     params = [p for p in parameters if p.grad is not None]
     norm = torch.nn.utils.get_total_norm([p.grad for p in params])
