@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import ast
+import io
 import re
 import subprocess
+import tokenize
 
 import pytest
 
@@ -45,6 +48,37 @@ def test_every_artifact_a_doc_names_by_path_exists(doc):
     missing = sorted(name for name in named if not name.startswith(("runs/", "sweeps/", "output/", "~", "/"))
                      and not (path.parent / name).exists() and not (ROOT / name).exists())
     assert not missing, f"{doc} names files that are not in the repository: {missing}"
+
+
+CITED_PATH = re.compile(r"(?<![\w./-])((?:algos|benchmarks|docs|experiments|scripts|tests)/[\w./<>{}*-]*[\w/])")
+
+
+def cited_paths(source: str) -> set[str]:
+    """The repository paths a Python source cites in its strings (docstrings, field docstrings, error messages) and
+    comments (`docs/x.md`, `scripts/y.py`), placeholders (`<run>`, `{name}`, `*`) left out."""
+    texts = [node.value for node in ast.walk(ast.parse(source))
+             if isinstance(node, ast.Constant) and isinstance(node.value, str)]
+    texts += [tok.string for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+              if tok.type == tokenize.COMMENT]
+    return {path.rstrip(".") for text in texts for path in CITED_PATH.findall(text)
+            if not any(mark in path for mark in "<>{}*")}
+
+
+def test_cited_paths_finds_the_paths_in_strings_and_comments():
+    source = ('"""Measured by benchmarks/loop_profile.py\'s run (docs/measurements.md)."""\n'
+              'def f(name):\n    """See scripts/render.py, <run>/eval.csv and docs/{name}.md."""\n'
+              '    x = 1  # in experiments/README.md.\n'
+              '    return f"use algos/dqn_atari.py, not algos/{name}.py" + "mydocs/x.md"\n')
+    assert cited_paths(source) == {"benchmarks/loop_profile.py", "docs/measurements.md", "scripts/render.py",
+                                   "experiments/README.md", "algos/dqn_atari.py"}
+
+
+@pytest.mark.parametrize("module", sorted(str(p.relative_to(ROOT)) for p in (ROOT / "dqn_core").rglob("*.py")))
+def test_every_path_dqn_core_cites_exists(module):
+    """A path that a docstring, message or comment of `dqn_core` cites (a script, a results file, a docs page) is in
+    the repository, so that a moved or renamed file cannot leave a stale citation behind."""
+    missing = sorted(path for path in cited_paths((ROOT / module).read_text()) if not (ROOT / path).exists())
+    assert not missing, f"{module} cites paths that are not in the repository: {missing}"
 
 
 def outside_code_fences(text: str) -> list[str]:
