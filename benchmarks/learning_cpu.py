@@ -5,6 +5,13 @@ number holds when other processes share the cores (wall time does not).
         --variant "rainbow_der: algos/rainbow_atari.py --network data-efficient --train-frequency 1" \\
                   "dqn_every_step: algos/dqn_atari.py --train-frequency 1"
 
+A variant named ``<name>@<folder>`` runs from another checkout of this project, e.g. the commit before a change
+(``git worktree add /tmp/before HEAD~1``; its own ``dqn_core`` is first on the path), so that the two commits
+alternate in one run on one machine::
+
+    python benchmarks/learning_cpu.py --repeats 3 --variant "before@/tmp/before: algos/dqn_atari.py" \
+        "after: algos/dqn_atari.py"
+
 For each variant, ``--repeats`` times (the variants alternate): two runs with the same seed and one torch thread,
 one that stops ``--first-steps`` after learning starts and one that goes on for ``--learning-steps`` more. The
 learning phase's cost is the difference of the two runs' CPU times (user + system); start-up, the random steps
@@ -45,7 +52,7 @@ QUIET = ["--eval-freq", "0", "--eval-episodes", "1", "--checkpoint-freq", "0"]
 @dataclass
 class Args:
     variant: tuple[str, ...]
-    """'<name>: <training file> [flags...]', one per variant measured"""
+    """'<name>[@<checkout folder>]: <training file> [flags...]', one per variant measured (no folder: this one)"""
     name: str = "learning_cpu"
     """results file: <output-dir>/<name>.json"""
     output_dir: str = str(ROOT / "benchmarks" / "results")
@@ -83,26 +90,30 @@ def run_once(argv: list[str], tree: Path, out: Path) -> dict:
             "sps_while_learning_wall": float(learning.group(1)) if learning else None, "weights_sha256": digest}
 
 
-def parse_variant(spec: str) -> tuple[str, list[str]]:
-    name, sep, command = spec.partition(":")
+def parse_variant(spec: str) -> tuple[str, Path, list[str]]:
+    """'<name>[@<folder>]: <file> [flags...]' -> (name, the checkout it runs in, argv)."""
+    label, sep, command = spec.partition(":")
+    name, _, folder = label.partition("@")
+    tree = Path(folder.strip()).resolve() if folder.strip() else ROOT
     argv = shlex.split(command)
-    if not sep or not name.strip() or not argv or not (ROOT / argv[0]).is_file():
-        sys.exit(f"--variant {spec!r}: write it as '<name>: <training file under {ROOT}> [flags...]'")
-    return name.strip(), argv
+    if not sep or not name.strip() or not argv or not (tree / argv[0]).is_file():
+        sys.exit(f"--variant {spec!r}: write it as '<name>[@<checkout folder>]: <training file in that folder, "
+                 f"default {ROOT}> [flags...]'")
+    return name.strip(), tree, argv
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
-    variants = dict(parse_variant(spec) for spec in args.variant)
+    variants = {name: (tree, argv) for name, tree, argv in map(parse_variant, args.variant)}
     rows: dict[str, list[dict]] = {name: [] for name in variants}
     for repeat in range(args.repeats):
-        for name, argv in variants.items():
+        for name, (tree, argv) in variants.items():
             common = [*argv, *QUIET, "--seed", str(args.seed), "--learning-starts", str(args.learning_starts),
                       "--eval-max-steps", str(args.eval_max_steps)]
             short_total = args.learning_starts + args.first_steps
             with tempfile.TemporaryDirectory() as tmp:
-                short = run_once([*common, "--total-timesteps", str(short_total)], ROOT, Path(tmp) / "short")
-                long = run_once([*common, "--total-timesteps", str(short_total + args.learning_steps)], ROOT,
+                short = run_once([*common, "--total-timesteps", str(short_total)], tree, Path(tmp) / "short")
+                long = run_once([*common, "--total-timesteps", str(short_total + args.learning_steps)], tree,
                                 Path(tmp) / "long")
             cpu = long["cpu_s"] - short["cpu_s"]
             row = {"repeat": repeat, "learning_cpu_s": round(cpu, 2),
@@ -112,7 +123,7 @@ if __name__ == "__main__":
                    "sps_while_learning_wall": long["sps_while_learning_wall"], "weights_sha256": long["weights_sha256"]}
             rows[name].append(row)
             print(name, row, flush=True)
-    summary = {name: {"command": shlex.join(variants[name]),
+    summary = {name: {"command": shlex.join(variants[name][1]), "tree": str(variants[name][0]),
                       "learning_sps_cpu": [r["learning_sps_cpu"] for r in runs],
                       "ms_per_step_cpu": [r["ms_per_step_cpu"] for r in runs]} for name, runs in rows.items()}
     out = Path(args.output_dir) / f"{args.name}.json"

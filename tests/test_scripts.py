@@ -11,7 +11,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dqn_core.checkpoint import load_checkpoint
-from tests.helpers import ATARI_TINY, TINY, needs, run, run_in_process
+from tests.helpers import ATARI_TINY, ROOT, TINY, needs, run, run_in_process
 
 pytestmark = pytest.mark.slow
 
@@ -167,18 +167,21 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
 def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path):
     import json
 
+    # the second variant names a checkout folder (here this one again): same code and seed, so the same weights
     done = run("benchmarks/learning_cpu.py", "--variant", "cartpole: algos/dqn_cartpole.py --train-frequency 1",
-               "--learning-starts", "200", "--learning-steps", "300", "--repeats", "1", "--name", "t",
-               "--output-dir", str(tmp_path), timeout=400)
+               f"again@{ROOT}: algos/dqn_cartpole.py --train-frequency 1", "--learning-starts", "200",
+               "--learning-steps", "300", "--repeats", "1", "--name", "t", "--output-dir", str(tmp_path), timeout=400)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads((tmp_path / "t.json").read_text())
     (row,) = result["runs"]["cartpole"]
     cpu_s = row["learning_cpu_s"]  # written to 0.01 s, so the rate it implies has a rounding band
     assert cpu_s > 0.005 and 300 / (cpu_s + 0.005) - 0.05 <= row["learning_sps_cpu"] <= 300 / (cpu_s - 0.005) + 0.05
     assert result["summary"]["cartpole"]["command"] == "algos/dqn_cartpole.py --train-frequency 1"
-    bad = run("benchmarks/learning_cpu.py", "--variant", "algos/nothing.py", "--output-dir", str(tmp_path),
-              timeout=120)
-    assert bad.returncode != 0 and "write it as '<name>: <training file" in bad.stderr
+    assert result["summary"]["again"]["tree"] == str(ROOT)
+    assert result["runs"]["again"][0]["weights_sha256"] == row["weights_sha256"]
+    for spec in ("algos/nothing.py", f"x@{tmp_path}: algos/dqn_cartpole.py"):  # no name; a folder without the file
+        bad = run("benchmarks/learning_cpu.py", "--variant", spec, "--output-dir", str(tmp_path), timeout=120)
+        assert bad.returncode != 0 and "write it as '<name>[@<checkout folder>]: <training file" in bad.stderr
 
 
 @needs("matplotlib")
