@@ -45,7 +45,8 @@ Guarantees:
   checkpoint continues in that run's folder (eval rows a killed run wrote after it are redone);
   resuming an earlier one, whose run already holds later checkpoints or a later final model, is
   refused in one line unless ``--run-name`` names a new folder. A fresh run never writes into a
-  folder that already holds a run.
+  folder that already holds a run. A run folder is claimed by one process at a time (``make_run_dir``),
+  from before its first file until ``finish()`` or the process's end: a second one is refused in one line.
 - Model files (``best_model.pt``, ``final_model.pt``) hold ``{"format", "q_network", "network",
   "env_id", "algo", "step", "args"}``; ``load_model`` rebuilds the network from them (or from a checkpoint),
   and ``env_for_model`` builds the env it plays, checked against the network's input and actions.
@@ -72,7 +73,7 @@ from dqn_core.env_state import env_state, restorable, restore_env_state, state_f
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
 from dqn_core.networks import build_q_network, describe, reads_pixels
-from dqn_core.run import RunLogger, make_run_dir
+from dqn_core.run import RunLogger, make_run_dir, release_run_dir
 
 FORMAT = 2  # version of the checkpoint layout; 1 was the layout before the parts were named
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "mean_length", "episodes")
@@ -188,6 +189,12 @@ def _holds_a_run(folder: Path) -> bool:
     return any((folder / name).exists() for name in ("eval.csv", "checkpoints", "final_model.pt"))
 
 
+def _refuse_a_run(folder: Path) -> None:
+    if _holds_a_run(folder):
+        raise UsageError(f"{folder} already holds a run; choose another --run-name, or continue it with --resume "
+                         "<its latest checkpoint>")
+
+
 def _global_rng(device: torch.device) -> dict[str, Any]:
     rng: dict[str, Any] = {"python": list(random.getstate()), "numpy": np.random.get_state(legacy=False),
                            "torch": torch.get_rng_state(), "device": device.type}
@@ -238,18 +245,17 @@ class Experiment:
         self.run_dir: Path
 
     # -- start / resume -------------------------------------------------------------------------
-    def _make_run_dir(self) -> None:
+    def _make_run_dir(self, check: Callable[[Path], None]) -> None:
+        """Claims the run folder for this process, then ``check`` refuses it or not (see ``make_run_dir``)."""
         a = self.args
-        self.run_dir = make_run_dir(a, f"{a.env_id.replace('/', '-')}__{a.exp_name}__{a.seed}__{int(time.time())}")
+        self.run_dir = make_run_dir(a, f"{a.env_id.replace('/', '-')}__{a.exp_name}__{a.seed}__{int(time.time())}",
+                                    check)
 
     def start(self) -> int:
         """Makes the run folder and returns the first step: 0, or the step of ``--resume``."""
         if self.args.resume:
             return self._resume(self.args.resume)
-        if self.args.run_name and _holds_a_run(Path(self.args.output_dir) / self.args.run_name):
-            raise UsageError(f"{Path(self.args.output_dir) / self.args.run_name} already holds a run; choose "
-                             "another --run-name, or continue it with --resume <its latest checkpoint>")
-        self._make_run_dir()
+        self._make_run_dir(_refuse_a_run)
         self.log = RunLogger(self.run_dir, self.args.total_timesteps)
         self.started = (0, time.time())
         return 0
@@ -316,7 +322,9 @@ class Experiment:
                 _restore(part, parts[name])
             except CheckpointError as err:  # a compressed buffer chunk that is corrupt or cut short
                 raise CheckpointError(f"checkpoint {path} is unreadable: its {name} part: {err}") from None
-        self._make_run_dir()  # only now: a checkpoint that does not fit must not touch any run folder
+        # only now: a checkpoint that does not fit must not touch any run folder; checked again once claimed, since
+        # another process may have trained in that folder meanwhile
+        self._make_run_dir(lambda _: self._check_run_folder(path, step))
         _set_global_rng(saved["rng"], self.device)
         run = saved["run"]
         self.episodes = int(run["episodes"])
@@ -511,3 +519,4 @@ class Experiment:
         self.log.message(f"eval over {int(last['episodes'])} episodes: {mean:.2f} +- {std:.2f}")
         self.log.message(f"run folder: {self.run_dir} (final_model.pt, eval.csv, tb/)")
         self.log.close()
+        release_run_dir(self.run_dir)

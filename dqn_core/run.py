@@ -21,15 +21,19 @@
 - ``seed_everything(seed, deterministic)``: python, numpy and torch; ``deterministic`` makes CUDA
   use deterministic cuDNN kernels (CPU runs are deterministic for a fixed seed without it).
 - ``make_run_dir(args, default_name)``: ``<output_dir>/<run_name>/`` with ``config.json`` (the
-  args) inside; the default run name is ``<env>__<exp>__<seed>__<unix time>``.
+  args) inside; the default run name is ``<env>__<exp>__<seed>__<unix time>``. One process at a time
+  holds a run folder: ``claim_run_dir`` takes it atomically (a lock on ``<run>/run.lock``) before
+  anything is written, and the lock ends with the process, however it ends.
 - ``RunLogger``: TensorBoard scalars under ``<run>/tb`` and a compact progress line (step, SPS,
   epsilon, last episode return, last eval, ETA) refreshed at most a few times a second.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import dataclasses
+import fcntl
 import json
 import math
 import os
@@ -37,7 +41,7 @@ import random
 import sys
 import time
 import typing
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -59,6 +63,7 @@ def _one_line_errors(kind, value, traceback) -> None:
         if issubclass(kind, error):
             sys.stdout.flush()
             print(("\n" if sys.stdout.isatty() else "") + f"error: {value}", file=sys.stderr, flush=True)
+            release_all_run_dirs()  # os._exit skips atexit
             os._exit(code)  # after an uncaught exception, only _exit can choose the exit code
     sys.__excepthook__(kind, value, traceback)
 
@@ -265,13 +270,73 @@ def seed_everything(seed: int, deterministic: bool) -> None:
         torch.backends.cudnn.benchmark = False
 
 
-def make_run_dir(args: Any, default_name: str) -> Path:
-    """Creates the run folder and writes config.json; fills in ``args.run_name`` if it was unset."""
+LOCK_NAME = "run.lock"
+_claims: dict[Path, int] = {}  # the run folders this process holds -> their open lock files
+
+
+def claim_run_dir(run_dir: Path) -> None:
+    """Makes ``run_dir`` (parents included) and claims it for this process until ``release_run_dir`` or its end;
+    one ``UsageError`` line if any claim already holds it, in this process or another.
+
+    The claim is an exclusive ``flock`` on ``<run_dir>/run.lock``, a file that holds the claimer's pid: taking it is
+    atomic, so of two processes that start at once exactly one gets the folder. The kernel drops the lock when its
+    process ends, however it ends (kill -9 included): a run.lock left by a killed run never blocks; the next claim
+    takes it over. A release (and the end of the process) deletes the file."""
+    run_dir = Path(run_dir)
+    lock = run_dir / LOCK_NAME
+    while True:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.read(fd, 32).decode(errors="replace").strip()
+            os.close(fd)
+            raise UsageError(f"{run_dir} is in use by {f'process {pid}' if pid else 'another process'} (its "
+                             f"{LOCK_NAME}); choose another --run-name, or wait for that run to end") from None
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the file was released (deleted) after we opened it: claim a fresh one
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _claims[run_dir.resolve()] = fd
+
+
+def release_run_dir(run_dir: Path) -> None:
+    """Ends this process's claim on ``run_dir`` (if it holds one) and deletes its run.lock."""
+    run_dir = Path(run_dir).resolve()
+    fd = _claims.pop(run_dir, None)
+    if fd is not None:
+        (run_dir / LOCK_NAME).unlink(missing_ok=True)  # deleted while still locked: see claim_run_dir's loop
+        os.close(fd)
+
+
+def release_all_run_dirs() -> None:
+    for run_dir in list(_claims):
+        release_run_dir(run_dir)
+
+
+atexit.register(release_all_run_dirs)  # normal exit, an uncaught exception, Ctrl-C
+
+
+def make_run_dir(args: Any, default_name: str, check: Callable[[Path], None] | None = None) -> Path:
+    """Claims the run folder (``claim_run_dir``), then ``check(run_dir)`` may refuse it (the claim is released),
+    then writes config.json; fills in ``args.run_name`` if it was unset."""
     args.run_name = args.run_name or default_name
     run_dir = Path(args.output_dir) / args.run_name
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
+        claim_run_dir(run_dir)
+        try:
+            if check is not None:
+                check(run_dir)
+            (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
+        except BaseException:
+            release_run_dir(run_dir)
+            raise
     except OSError as err:
         raise UsageError(f"cannot write the run folder {run_dir}: {err.strerror}; choose another --output-dir") \
             from None
