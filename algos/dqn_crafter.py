@@ -21,7 +21,7 @@ import torch
 from dqn_core.envs.crafter import make_crafter_env, summarize, training_summary
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import NatureCNN
+from dqn_core.networks import NatureCNN, for_speed
 from dqn_core.replay.buffers import FrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -111,8 +111,8 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
     frame_shape = env.observation_space.shape[1:]  # (64, 64), or (3, 64, 64) in color
 
-    q_network = NatureCNN(n_actions, in_channels=args.frame_stack * (3 if args.color else 1),
-                          frame_size=frame_shape[-2:], device=device)
+    q_network = for_speed(NatureCNN(n_actions, in_channels=args.frame_stack * (3 if args.color else 1),
+                                    frame_size=frame_shape[-2:]), device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

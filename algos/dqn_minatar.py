@@ -20,7 +20,7 @@ import torch
 from dqn_core.envs.minatar import make_minatar_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import MinAtarCNN
+from dqn_core.networks import MinAtarCNN, for_speed
 from dqn_core.replay.buffers import FrameReplayBuffer
 from dqn_core.run import clip_grad_norm, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -115,7 +115,7 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
     frame_shape = env.observation_space.shape[1:]  # (channels, 10, 10)
 
-    q_network = MinAtarCNN(n_actions, args.frame_stack * frame_shape[0], hidden=args.hidden_units).to(device)
+    q_network = for_speed(MinAtarCNN(n_actions, args.frame_stack * frame_shape[0], hidden=args.hidden_units), device)
     optimizer = torch.optim.RMSprop(q_network.parameters(), lr=args.learning_rate, alpha=args.rmsprop_alpha,
                                     eps=args.rmsprop_eps, momentum=args.rmsprop_momentum, centered=True)
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients

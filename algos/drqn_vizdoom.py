@@ -22,7 +22,7 @@ import torch
 
 from dqn_core.envs.vizdoom import make_vizdoom_env
 from dqn_core.experiment import Experiment
-from dqn_core.networks import HiddenState, RecurrentQNetwork
+from dqn_core.networks import HiddenState, RecurrentQNetwork, for_speed
 from dqn_core.replay.sequences import SequenceReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -128,8 +128,8 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
 
     obs_shape = env.observation_space.shape  # (1, H, W)
-    q_network = RecurrentQNetwork(n_actions, obs_shape, encoder="nature_cnn", hidden=(), lstm_size=args.lstm_size,
-                                  forget_bias=args.forget_bias, device=device)
+    q_network = for_speed(RecurrentQNetwork(n_actions, obs_shape, encoder="nature_cnn", hidden=(),
+                                            lstm_size=args.lstm_size, forget_bias=args.forget_bias), device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

@@ -17,7 +17,7 @@ import torch
 from dqn_core.envs.classic import make_classic_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import QNetwork
+from dqn_core.networks import QNetwork, for_speed
 from dqn_core.replay.buffers import ReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -102,7 +102,7 @@ if __name__ == "__main__":
     eval_env = make_classic_env(args.env_id, seed=args.seed + 10_000, frame_stack=args.frame_stack)
     obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
 
-    q_network = QNetwork(obs_dim, n_actions, hidden=args.hidden).to(device)
+    q_network = for_speed(QNetwork(obs_dim, n_actions, hidden=args.hidden), device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

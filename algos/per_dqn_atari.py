@@ -18,7 +18,7 @@ import torch
 from dqn_core.envs.atari import make_atari_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import NatureCNN
+from dqn_core.networks import NatureCNN, for_speed
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -110,7 +110,7 @@ if __name__ == "__main__":
     eval_env = make_atari_env(args.env_id, seed=args.seed + 10_000, frame_stack=args.frame_stack)
     n_actions = int(env.action_space.n)
 
-    q_network = NatureCNN(n_actions, in_channels=args.frame_stack, device=device)
+    q_network = for_speed(NatureCNN(n_actions, in_channels=args.frame_stack), device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 

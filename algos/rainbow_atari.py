@@ -21,7 +21,7 @@ import torch
 from dqn_core.envs.atari import make_atari_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import RainbowDataEfficientCNN, RainbowNatureCNN
+from dqn_core.networks import RainbowDataEfficientCNN, RainbowNatureCNN, for_speed
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -123,8 +123,8 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
 
     cnn = RainbowDataEfficientCNN if args.network == "data-efficient" else RainbowNatureCNN
-    q_network = cnn(n_actions, in_channels=args.frame_stack, dueling=True, atoms=args.atoms, v_min=args.v_min,
-                    v_max=args.v_max, noisy=True, sigma0=args.noisy_sigma0, device=device)
+    q_network = for_speed(cnn(n_actions, in_channels=args.frame_stack, atoms=args.atoms, v_min=args.v_min,
+                              v_max=args.v_max, sigma0=args.noisy_sigma0), device)
     head_lr = args.learning_rate * args.head_lr_scale
     optimizer = torch.optim.Adam([{"params": q_network.torso.parameters()},
                                   {"params": q_network.head.parameters(), "lr": head_lr}],

@@ -24,7 +24,7 @@ import torch
 from dqn_core.envs.crafter import make_crafter_env, summarize, training_summary
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import RainbowNatureCNN
+from dqn_core.networks import RainbowNatureCNN, for_speed
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -129,9 +129,9 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
     frame_shape = env.observation_space.shape[1:]  # (64, 64), or (3, 64, 64) in color
 
-    q_network = RainbowNatureCNN(n_actions, in_channels=args.frame_stack * (3 if args.color else 1), dueling=True,
-                                 atoms=args.atoms, v_min=args.v_min, v_max=args.v_max, noisy=True,
-                                 sigma0=args.noisy_sigma0, frame_size=frame_shape[-2:], device=device)
+    q_network = for_speed(RainbowNatureCNN(n_actions, in_channels=args.frame_stack * (3 if args.color else 1),
+                                           atoms=args.atoms, v_min=args.v_min, v_max=args.v_max,
+                                           sigma0=args.noisy_sigma0, frame_size=frame_shape[-2:]), device)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps,
                                  fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients

@@ -23,7 +23,7 @@ import torch
 from dqn_core.envs.minatar import make_minatar_env
 from dqn_core.evaluation import greedy_action
 from dqn_core.experiment import Experiment
-from dqn_core.networks import RainbowMinAtarCNN
+from dqn_core.networks import RainbowMinAtarCNN, for_speed
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer
 from dqn_core.run import clip_grad_norm, fused_adam, parse_args, pick_device, seed_everything, within
 from dqn_core.schedules import linear_schedule
@@ -127,9 +127,9 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
     frame_shape = env.observation_space.shape[1:]  # (channels, 10, 10)
 
-    q_network = RainbowMinAtarCNN(n_actions, args.frame_stack * frame_shape[0], hidden=args.hidden_units, dueling=True,
-                                  atoms=args.atoms, v_min=args.v_min, v_max=args.v_max, noisy=True,
-                                  sigma0=args.noisy_sigma0).to(device)
+    q_network = for_speed(RainbowMinAtarCNN(n_actions, args.frame_stack * frame_shape[0], hidden=args.hidden_units,
+                                            atoms=args.atoms, v_min=args.v_min, v_max=args.v_max,
+                                            sigma0=args.noisy_sigma0), device)
     head_lr = args.learning_rate * args.head_lr_scale
     optimizer = torch.optim.Adam([{"params": q_network.torso.parameters()},
                                   {"params": q_network.head.parameters(), "lr": head_lr}],

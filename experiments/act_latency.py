@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dqn_core.evaluation import greedy_action  # noqa: E402
-from dqn_core.networks import NatureCNN, scaled_pixels  # noqa: E402
+from dqn_core.networks import NatureCNN, for_speed, scaled_pixels  # noqa: E402
 
 
 def ms(fn, calls: int = 400, blocks: int = 5) -> float:
@@ -46,7 +46,7 @@ def ms(fn, calls: int = 400, blocks: int = 5) -> float:
 def measure(threads: int) -> dict:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    net = NatureCNN(6).eval()
+    net = for_speed(NatureCNN(6)).eval()
     obs = np.random.default_rng(0).integers(0, 256, (4, 84, 84), dtype=np.uint8)
     x = torch.from_numpy(obs).unsqueeze(0)
     device = torch.device("cpu")

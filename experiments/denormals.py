@@ -36,9 +36,9 @@ CASE = """
 import sys, time, numpy as np, torch
 fused, flush, checkpoint = sys.argv[1] == "fused", sys.argv[2] == "on", sys.argv[3]
 torch.set_flush_denormal(flush)
-from dqn_core.networks import NatureCNN
+from dqn_core.networks import NatureCNN, for_speed
 torch.manual_seed(0)
-q = NatureCNN(6)
+q = for_speed(NatureCNN(6))
 opt = torch.optim.Adam(q.parameters(), lr=1e-4, fused=fused)
 tiny = torch.finfo(torch.float32).tiny
 if checkpoint:

@@ -30,7 +30,7 @@ from dead_units import observations  # noqa: E402
 
 from dqn_core.checkpoint import load_checkpoint  # noqa: E402
 from dqn_core.envs.atari import make_atari_env  # noqa: E402
-from dqn_core.networks import NatureCNN, pixels_for  # noqa: E402
+from dqn_core.networks import NatureCNN, scaled_pixels  # noqa: E402
 from dqn_core.run import parse_args, seed_everything, within  # noqa: E402
 
 
@@ -47,7 +47,7 @@ class Args:
 def first_layer(net: NatureCNN, obs: torch.Tensor) -> dict:
     conv = net.torso[0]
     with torch.no_grad():
-        pre = conv(pixels_for(net.torso, obs))
+        pre = conv(scaled_pixels(obs))
     largest = pre.amax(dim=(0, 2, 3))
     return {"weight_mean": float(conv.weight.detach().mean()), "weight_std": float(conv.weight.detach().std()),
             "filter_weight_sums": [round(float(s), 4) for s in conv.weight.detach().sum(dim=(1, 2, 3))],

@@ -50,7 +50,7 @@ from dead_units import relu_report  # noqa: E402
 
 from dqn_core.checkpoint import load_checkpoint  # noqa: E402
 from dqn_core.experiment import _numpy  # noqa: E402
-from dqn_core.networks import NatureCNN, RainbowNatureCNN  # noqa: E402
+from dqn_core.networks import NatureCNN, RainbowNatureCNN, scaled_pixels  # noqa: E402
 from dqn_core.replay.prioritized import PrioritizedFrameReplayBuffer  # noqa: E402
 from dqn_core.run import clip_grad_norm  # noqa: E402
 from dqn_core.td import categorical_loss, categorical_target, dqn_loss, td_target  # noqa: E402
@@ -88,13 +88,30 @@ class Args:
     """results file name, without .json"""
 
 
+class C51NatureCNN(RainbowNatureCNN):
+    """The ``c51`` head: Rainbow's Nature network without its dueling streams and noise, one stream of
+    ``n_actions * 51`` logits (dqn_core built it as ``RainbowNatureCNN(..., dueling=False)`` up to commit 6fba10b;
+    its initial weights now come from other draws of the same seed)."""
+
+    def __init__(self, n_actions: int):
+        super().__init__(n_actions, atoms=51, noisy=False)
+        self.head = torch.nn.Sequential(torch.nn.Linear(3136, 512), torch.nn.ReLU(),
+                                        torch.nn.Linear(512, n_actions * 51))
+
+    def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
+        logits = self.head(self.torso(scaled_pixels(obs))).view(-1, self.n_actions, self.atoms)
+        return torch.nn.functional.log_softmax(logits, dim=-1)
+
+
 def train(head: str, rb: PrioritizedFrameReplayBuffer, probe: torch.Tensor, args: Args, n_actions: int) -> list[dict]:
     torch.manual_seed(0)
     scalar, dueling = head in ("dqn", "dqn_dueling"), head not in ("dqn", "c51")
     if scalar:
         net = NatureCNN(n_actions, dueling=dueling)
     else:
-        net = RainbowNatureCNN(n_actions, dueling=dueling, atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+        net = RainbowNatureCNN(n_actions, atoms=51, noisy=head == "rainbow", sigma0=args.sigma0)
+        if not dueling:
+            net = C51NatureCNN(n_actions)
     if dueling and args.advantage_scale != 1.0:
         with torch.no_grad():
             for p in net.head.advantage[-1].parameters():

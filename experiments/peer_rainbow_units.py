@@ -9,7 +9,7 @@ asks whether a reference implementation does the same on the same game. Kaixhin/
 snapshot in a scratch folder, never from this repository; it saves its online network's state dict
 (``--checkpoint-interval``). Its network is the one ``rainbow_atari.py`` builds (the Nature torso, a dueling
 head of noisy layers with 512 hidden units per stream, 51 atoms), so its parameters are renamed into a
-``RainbowNatureCNN(n_actions, dueling=True, atoms=51, noisy=True)`` and read noise-free (eval mode), the noise
+``RainbowNatureCNN(n_actions, atoms=51, noisy=True)`` and read noise-free (eval mode), the noise
 buffers left out. Every network sees the same observations, those dead_units.py plays: ``--steps`` random
 steps of ``--env-id`` through our wrappers (``dqn_core.envs.atari``), every ``--every``-th kept. Kaixhin's env
 max-pools its two last frames after resizing them rather than before; the observations here are ours.
@@ -73,7 +73,7 @@ def labelled(item: str) -> tuple[str, str]:
 
 def peer_network(path: str, n_actions: int) -> torch.nn.Module:
     state = torch.load(path, map_location="cpu", weights_only=True)
-    net = RainbowNatureCNN(n_actions, dueling=True, atoms=51, noisy=True)
+    net = RainbowNatureCNN(n_actions, atoms=51, noisy=True)
     ours, filled = net.state_dict(), set()
     for name, value in state.items():
         module, leaf = name.rsplit(".", 1)

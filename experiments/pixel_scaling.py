@@ -6,8 +6,9 @@ dqn_atari's update (target forward, online forward, Huber loss, backward, clip a
 on one batch of 32 random frame stacks. The scalings swap in and out of ``dqn_core.networks`` in
 the same process, 8 interleaved blocks of 20 updates each after 3 warm-up updates: the division
 out of place, ``scaled_pixels`` into a tensor of the input's NCHW layout (before the channels-last
-copy), and ``scaled_pixels`` as ``NatureCNN`` calls it now, writing the NHWC layout its conv
-weights have. The table gives each one's best and median block, and checks that all give the same
+copy; what ``NatureCNN`` does since its speed measures moved to ``for_speed``), and ``scaled_pixels``
+writing the NHWC layout of the conv weights ``for_speed`` stores (as ``NatureCNN`` did
+up to commit 6fba10b). The table gives each one's best and median block, and checks that all give the same
 Q-values bit for bit.
 Writes ``experiments/results/pixel_scaling.json`` (``pixel_scaling_1thread.json`` with ``OMP_NUM_THREADS=1``).
 """
@@ -34,13 +35,13 @@ SCALED = networks.scaled_pixels
 SCALINGS = {
     "obs.float() / 255": lambda obs, channels_last=False: obs.float() / 255.0,
     "scaled_pixels, NCHW copy": lambda obs, channels_last=False: SCALED(obs),
-    "scaled_pixels, channels-last copy (NatureCNN now)": SCALED,
+    "scaled_pixels, channels-last copy (NatureCNN up to 6fba10b)": lambda obs, channels_last=False: SCALED(obs, True),
 }
 
 if __name__ == "__main__":
     torch.set_flush_denormal(True)
     torch.manual_seed(0)
-    q_network = networks.NatureCNN(6)
+    q_network = networks.for_speed(networks.NatureCNN(6))
     target_network = copy.deepcopy(q_network).requires_grad_(False)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=1e-4, fused=True)
     obs, next_obs = (torch.randint(0, 256, (32, 4, 84, 84), dtype=torch.uint8) for _ in range(2))

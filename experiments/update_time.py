@@ -7,9 +7,9 @@ The update is dqn_atari's: target forward, online forward, Huber loss, backward,
 Then the cases take turns, ``--rounds`` rounds of 10 updates and 50 actions each (the greedy
 action of one uint8 frame stack, as in the training loop), so that a drift of the machine's speed
 hits every case alike; the table gives each case's median over the rounds. Layouts: NCHW
-(PyTorch's default) and channels-last, which ``NatureCNN`` uses. Precisions: fp32, and bf16
+(PyTorch's default) and channels-last, which ``for_speed`` gives ``NatureCNN`` on the CPU. Precisions: fp32, and bf16
 autocast over the whole update, as ``--bf16`` does (the network's last layer computes in fp32
-even then, ``dqn_core.networks.OutputLinear``; the version of this script at commit dffcc6d,
+even then, ``dqn_core.networks.OutputLinear`` from ``for_speed``; the version of this script at commit dffcc6d,
 from before that change, timed the update both ways).
 Writes ``experiments/results/update_time.json``.
 """
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from dqn_core.evaluation import greedy_action
-from dqn_core.networks import NatureCNN
+from dqn_core.networks import NatureCNN, for_speed
 from dqn_core.run import clip_grad_norm
 from dqn_core.td import dqn_loss, td_target
 
@@ -51,7 +51,7 @@ PRECISIONS = {"fp32": "fp32", "bf16": "bf16 autocast"}
 def case(channels_last: bool, precision: str):
     """The update and the action of one case, as two functions of no arguments, after a warm-up."""
     torch.manual_seed(0)
-    q_network = NatureCNN(6)
+    q_network = for_speed(NatureCNN(6))
     if not channels_last:
         for conv in q_network.modules():
             if isinstance(conv, torch.nn.Conv2d):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -12,18 +14,24 @@ from hypothesis import strategies as st
 
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.networks import (
+    NETWORKS,
+    RAINBOW,
     DataEfficientCNN,
     DuelingHead,
     MinAtarCNN,
     NatureCNN,
     NoisyLinear,
+    NoisyOutputLinear,
+    OutputLinear,
     QNetwork,
     RainbowDataEfficientCNN,
     RainbowMinAtarCNN,
     RainbowMLP,
     RainbowNatureCNN,
+    RecurrentQNetwork,
     build_q_network,
     describe,
+    for_speed,
     scaled_pixels,
 )
 from dqn_core.schedules import linear_schedule
@@ -113,16 +121,16 @@ def test_channels_last_scaling_gives_the_nchw_network_exactly():
     assert nhwc.is_contiguous(memory_format=torch.channels_last) and not nhwc.is_contiguous()
     assert torch.equal(nhwc, frames.float() / 255.0)
     torch.manual_seed(0)
-    net = NatureCNN(6)
-    assert net.torso[0].weight.is_contiguous(memory_format=torch.channels_last)  # the CPU layout: the fast path runs
+    net = for_speed(NatureCNN(6))
+    assert net.torso[0].weight.is_contiguous(memory_format=torch.channels_last)  # the CPU layout
 
     def q_and_grads(q: torch.Tensor) -> list[torch.Tensor]:
         net.zero_grad()
         q.square().sum().backward()
         return [q.detach()] + [p.grad.clone() for p in net.parameters()]
 
-    fast = q_and_grads(net(frames))  # NatureCNN scales into channels-last itself
-    plain = q_and_grads(net.head(net.torso(frames.float() / 255.0)))  # the same layers on the NCHW batch
+    fast = q_and_grads(net.head(net.torso(nhwc)))  # the layers on the channels-last batch
+    plain = q_and_grads(net(frames))  # and on the NCHW batch the network scales itself
     assert all(torch.equal(a, b) for a, b in zip(fast, plain, strict=True))
 
 
@@ -148,24 +156,13 @@ def test_linear_schedule():
     assert linear_schedule(1.0, 0.05, 0, 0) == 0.05
 
 
-def test_nature_cnn_is_channels_last_and_computes_the_same_as_nchw():
-    torch.manual_seed(0)
-    net = NatureCNN(n_actions=6)
-    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
-    assert all(c.weight.is_contiguous(memory_format=torch.channels_last) for c in convs)
-    nchw = NatureCNN(n_actions=6)
-    nchw.load_state_dict(net.state_dict())
-    for c in nchw.modules():
-        if isinstance(c, torch.nn.Conv2d):
-            c.weight.data = c.weight.data.contiguous()
-    obs = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8)
-    with torch.no_grad():
-        torch.testing.assert_close(net(obs), nchw(obs), rtol=1e-5, atol=1e-5)
-
-
 def test_channels_last_only_on_the_cpu():
+    net = for_speed(NatureCNN(n_actions=6))
+    assert all(c.weight.is_contiguous(memory_format=torch.channels_last) for c in net.torso if hasattr(c, "weight"))
+    assert not any(p.is_contiguous(memory_format=torch.channels_last) and not p.is_contiguous()
+                   for p in NatureCNN(6).parameters())  # the class alone keeps torch's layout
     # "meta" stands in for any other device: torch's default (contiguous) layout is kept there
-    net = NatureCNN(n_actions=6, device="meta")
+    net = for_speed(NatureCNN(n_actions=6), "meta")
     conv = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
     assert conv.weight.device.type == "meta" and conv.weight.is_contiguous()
     assert not conv.weight.is_contiguous(memory_format=torch.channels_last)
@@ -183,7 +180,7 @@ def test_network_configs_name_their_kind_and_rebuild():
 
 
 def test_the_data_efficient_network_is_the_papers_layers_on_the_nature_path():
-    net = RainbowDataEfficientCNN(6, noisy=True, sigma0=0.1, dueling=True, atoms=51)
+    net = for_speed(RainbowDataEfficientCNN(6, noisy=True, sigma0=0.1, atoms=51))
     convs = [m for m in net.torso if isinstance(m, torch.nn.Conv2d)]
     assert [(c.out_channels, c.kernel_size, c.stride) for c in convs] == [(32, (5, 5), (5, 5)), (64, (5, 5), (5, 5))]
     assert net.head.value[0].in_features == 576 and net.head.value[0].out_features == 256  # 84 -> 16 -> 3: 64 * 3 * 3
@@ -346,20 +343,19 @@ def test_noisy_linear_resamples_its_noise_and_is_noise_free_in_eval_mode():
     assert {"eps_in", "eps_out"} <= set(layer.state_dict())  # the noise is saved: exact resume
 
 
-@pytest.mark.parametrize("dueling", [False, True])
-def test_distributional_noisy_networks(dueling):
+def test_distributional_noisy_networks():
     torch.manual_seed(0)
-    for net, obs in ((RainbowNatureCNN(6, dueling=dueling, atoms=51), torch.randint(0, 256, (2, 4, 84, 84),
-                                                                                     dtype=torch.uint8)),
-                     (RainbowMinAtarCNN(6, 4, dueling=dueling, atoms=51, v_max=100),
+    for net, obs in ((RainbowNatureCNN(6, atoms=51), torch.randint(0, 256, (2, 4, 84, 84), dtype=torch.uint8)),
+                     (RainbowMinAtarCNN(6, 4, atoms=51, v_max=100),
                       torch.randint(0, 2, (2, 1, 4, 10, 10), dtype=torch.uint8)),
-                     (RainbowMLP(4, 2, dueling=dueling, atoms=11, v_min=-5, v_max=5), torch.randn(2, 4))):
+                     (RainbowMLP(4, 2, atoms=11, v_min=-5, v_max=5), torch.randn(2, 4))):
         log_probs = net.log_probs(obs)
         assert log_probs.shape == (2, net.n_actions, net.atoms)
         torch.testing.assert_close(log_probs.exp().sum(-1), torch.ones(2, net.n_actions))
         torch.testing.assert_close(net(obs), (log_probs.exp() * net.support).sum(-1))  # Q = E[z]
         again = build_q_network(net.config)
         assert type(again) is type(net) and again.config == net.config and again.config["noisy"]
+        assert again.config["dueling"]  # Rainbow's head is dueling; model files have always said so
         before = net(obs)
         net.reset_noise()
         assert not torch.allclose(net(obs), before)
@@ -397,8 +393,6 @@ def test_clip_grad_norm_gives_torchs_gradients_bit_for_bit(max_norm):
 
 @pytest.mark.parametrize("kind", ["mlp", "mlp_dueling", "cnn", "cnn_rainbow", "recurrent"])
 def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
-    from dqn_core.networks import NoisyOutputLinear, OutputLinear, RecurrentQNetwork
-
     torch.manual_seed(0)
     if kind.startswith("mlp"):
         net, obs = QNetwork(4, 3, dueling=kind == "mlp_dueling"), torch.randn(8, 4) * 50
@@ -407,6 +401,8 @@ def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
     else:
         net = RainbowNatureCNN(3, atoms=11) if kind == "cnn_rainbow" else NatureCNN(3)
         obs = torch.randint(0, 256, (8, 4, 84, 84), dtype=torch.uint8)
+    assert not any(isinstance(m, (OutputLinear, NoisyOutputLinear)) for m in net.modules())  # the class: plain layers
+    net = for_speed(net)
     outputs = [m for m in net.modules() if isinstance(m, (OutputLinear, NoisyOutputLinear))]
     assert len(outputs) == (2 if "dueling" in kind or kind == "cnn_rainbow" else 1)
     inputs = []
@@ -515,11 +511,90 @@ def test_rainbow_networks_are_the_plain_torso_under_a_new_head(plain, rainbow, o
     torch.manual_seed(0)
     net = rainbow()
     assert not any(isinstance(m, NoisyLinear) for m in base.modules()) and not hasattr(base, "support")
-    torch.testing.assert_close(net.features(obs), base.features(obs), rtol=0, atol=0)  # same layers, same init
+    assert repr(net.torso) == repr(base.torso)  # the same layers, the same initial weights
+    assert all(torch.equal(a, b) for a, b in zip(net.torso.state_dict().values(), base.torso.state_dict().values(),
+                                                 strict=True))
     assert isinstance(build_q_network(net.config), type(net)) and isinstance(build_q_network(base.config), type(base))
     assert net(obs).shape == base(obs).shape == (3, base.n_actions)
     with pytest.raises(TypeError):
         type(base)(*([4, 2] if isinstance(base, QNetwork) else [6, 4]), atoms=51)  # no C51 option on the plain path
+
+
+OLD = Path(__file__).parent / "fixtures" / "old_networks.pt"  # tests/fixtures/make_old_networks.py, at 6fba10b
+
+
+def _outputs(net: torch.nn.Module, obs: torch.Tensor) -> dict[str, torch.Tensor]:
+    """What the fixture recorded: train-mode Q, Q under bf16 autocast, log-probabilities, eval-mode Q."""
+    with torch.no_grad():
+        out = {"train": net.train()(obs)}
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out["bf16"] = net(obs)
+        if hasattr(net, "log_probs"):
+            out["log_probs"] = net.log_probs(obs)
+        out["eval"] = net.eval()(obs)
+    net.train()
+    return out
+
+
+@pytest.mark.parametrize("case", sorted(torch.load(OLD, weights_only=True)["cases"]))
+def test_the_networks_of_the_commit_before_load_and_compute_the_same(case):
+    """Every network as commit 6fba10b built it (before Rainbow's became one class each): its config rebuilds the
+    same state-dict names and parameter order (what model files and optimizer states hold); a seeded build gives
+    the same initial weights, bit for bit; a model file it wrote loads and computes the same outputs."""
+    from tests.fixtures.make_old_networks import inputs, sha
+
+    old = torch.load(OLD, weights_only=True)["cases"][case]
+    obs = inputs(old["input"])
+    assert sha(obs) == old["input_sha"]
+    torch.manual_seed(0)
+    net = build_q_network(old["config"])
+    state = net.state_dict()
+    assert net.config == old["config"]
+    assert [(k, tuple(v.shape), str(v.dtype)) for k, v in state.items()] == old["names"]
+    assert [name for name, _ in net.named_parameters()] == old["parameters"]
+    assert {k: sha(v) for k, v in state.items()} == old["sha"]  # the same draws in the same order
+    if "state_dict" in old:  # a model file: loaded into a network built from another seed
+        torch.manual_seed(1)
+        net = build_q_network(old["config"])
+        net.load_state_dict(old["state_dict"])
+    for key, value in _outputs(net, obs).items():
+        assert torch.equal(value, old[key]), key
+
+
+@pytest.mark.parametrize("case", sorted(torch.load(OLD, weights_only=True)["cases"]))
+def test_for_speed_changes_no_output_beyond_float_rounding(case):
+    """``for_speed`` against the same network without it, in fp32 and under bf16 autocast."""
+    from tests.fixtures.make_old_networks import inputs
+
+    old = torch.load(OLD, weights_only=True)["cases"][case]
+    obs = inputs(old["input"])
+    config = {k: v for k, v in old["config"].items() if not (k == "dueling" and "atoms" in old["config"])}
+    kind = config.pop("kind")
+    torch.manual_seed(0)
+    plain = (RAINBOW if "atoms" in config else NETWORKS)[kind](**config)
+    fast = for_speed(copy.deepcopy(plain))
+    assert any(isinstance(m, (OutputLinear, NoisyOutputLinear)) for m in fast.modules())
+    assert not any(isinstance(m, (OutputLinear, NoisyOutputLinear)) for m in plain.modules())
+    target = copy.deepcopy(fast)  # what the training files do: the target network keeps the measures
+    assert [type(m) for m in target.modules()] == [type(m) for m in fast.modules()]
+    assert all(torch.equal(a, b) for a, b in zip(target.parameters(), fast.parameters(), strict=True))
+    references = _outputs(plain, obs)
+    for key, value in _outputs(fast, obs).items():
+        reference = references[key].float()
+        assert value.dtype == torch.float32, key
+        if key == "bf16":  # the plain network's output layer rounds to bf16 too; for_speed's computes in fp32
+            torch.testing.assert_close(value, reference, rtol=2**-6, atol=2**-6 * reference.abs().max().item())
+        else:
+            torch.testing.assert_close(value, reference, rtol=1e-5, atol=1e-5)
+    assert all(torch.equal(a, b) for a, b in zip(fast.state_dict().values(), plain.state_dict().values(),
+                                                 strict=True))
+
+
+def test_a_distributional_config_without_the_dueling_head_is_refused_in_one_line():
+    config = {**RainbowMLP(4, 2).config, "dueling": False}
+    with pytest.raises(ValueError, match="without the dueling head; only dqn at commit 6fba10b or before") as error:
+        build_q_network(config)
+    assert "\n" not in str(error.value)
 
 
 def _naive_window_nstep(rewards, discounts, next_values, n):
