@@ -76,6 +76,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -136,9 +137,29 @@ def scaled_pixels(obs: torch.Tensor, channels_last: bool = False) -> torch.Tenso
     instead of 18.50 ms here (experiments/pixel_scaling.py). The input is never modified; the copy keeps its
     layout. ``channels_last`` writes the copy of a ``(B, C, H, W)`` batch in NHWC order (the same values)."""
     if channels_last and obs.dim() == 4:
-        return torch.empty(obs.shape, dtype=torch.float32, device=obs.device,
-                           memory_format=torch.channels_last).copy_(obs).div_(255.0)
+        return _channels_last_float(obs).div_(255.0)
     return obs.to(torch.float32, copy=True).div_(255.0)
+
+
+_WORDS = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # C uint8 channels of one pixel as one integer
+
+
+def _channels_last_float(obs: torch.Tensor) -> torch.Tensor:
+    """``obs`` (B, C, H, W) as float32 in NHWC memory order, the same values. Copying across the channel axis
+    directly is slow for uint8 with a few channels (0.9 ms for a batch of 32 frame stacks here, against 0.1 ms
+    for an NCHW copy): for C = 2, 4 or 8 the C bytes of a pixel are first packed into one integer with shifts
+    (whole-plane operations), which laid out in memory are the pixel's NHWC bytes; then one NHWC float copy."""
+    batch, channels, height, width = obs.shape
+    word = _WORDS.get(channels)
+    if obs.dtype != torch.uint8 or word is None or sys.byteorder != "little" or not obs.is_contiguous():
+        return torch.empty(obs.shape, dtype=torch.float32, device=obs.device,
+                           memory_format=torch.channels_last).copy_(obs)
+    planes = obs.view(batch, channels, height * width).to(word)
+    packed = planes[:, 0].clone()
+    for channel in range(1, channels):  # little-endian: channel k lands in byte k of the word
+        packed |= planes[:, channel] << (8 * channel)
+    nhwc = packed.view(torch.uint8).view(batch, height, width, channels)
+    return nhwc.to(torch.float32).permute(0, 3, 1, 2)  # (B, C, H, W) indexing over NHWC memory
 
 
 def conv_features(frame_size: tuple[int, int] | list[int], convs: Sequence[tuple[int, int, int]], name: str) -> int:
@@ -185,6 +206,7 @@ class NatureCNN(nn.Module):
     """Nature-DQN convolutional Q-network for stacks of uint8 frames, 84x84 unless ``frame_size`` says."""
 
     kind, label, convs, hidden = "nature_cnn", "Nature CNN", NATURE_CONVS, 512
+    channels_last = False  # the scaled input's layout; for_speed sets it to its conv weights' (NHWC on the CPU)
 
     def __init__(self, n_actions: int, in_channels: int = 4, dueling: bool = False,
                  frame_size: tuple[int, int] | list[int] = (84, 84)):
@@ -199,7 +221,8 @@ class NatureCNN(nn.Module):
             self.head = nn.Sequential(nn.Linear(features, self.hidden), nn.ReLU(), nn.Linear(self.hidden, n_actions))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.torso(scaled_pixels(obs.flatten(1, -3))))  # uint8 (B, C, H, W), scaled by 1/255
+        pixels = scaled_pixels(obs.flatten(1, -3), self.channels_last)  # uint8 (B, C, H, W), scaled by 1/255
+        return self.head(self.torso(pixels))
 
 
 class DataEfficientCNN(NatureCNN):
@@ -237,6 +260,9 @@ class MinAtarCNN(nn.Module):
 
 # -- Rainbow's networks -----------------------------------------------------------------------------------------------
 
+NOISY_WEIGHT_ROWS = 8  # from this many input rows on, NoisyLinear builds its noisy weight (the same numbers)
+
+
 class NoisyLinear(nn.Module):
     """A linear layer whose weights and biases carry factorized Gaussian noise (see the module docstring)."""
 
@@ -262,12 +288,15 @@ class NoisyLinear(nn.Module):
         self.eps_out.copy_(self._scaled(self.out_features, self.eps_out.device))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = F.linear(x, self.weight_mu, self.bias_mu)
         if not self.training:
-            return out
-        # (sigma * outer(eps_out, eps_in)) x == eps_out * (sigma (eps_in * x)): the same noisy layer without building
-        # its 3136 x 512 noisy weight matrix, which cost more here than the two matrix products.
-        return out + (F.linear(x * self.eps_in, self.weight_sigma) + self.bias_sigma) * self.eps_out
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        bias = self.bias_mu + self.bias_sigma * self.eps_out
+        if x.numel() >= NOISY_WEIGHT_ROWS * self.in_features:  # a batch: build the noisy weight, one product
+            return F.linear(x, torch.addcmul(self.weight_mu, self.weight_sigma, torch.outer(self.eps_out, self.eps_in)),
+                            bias)
+        # a few rows (acting): (sigma * outer(eps_out, eps_in)) x == eps_out * (sigma (eps_in * x)), two products
+        # cost less than building the out x in noisy weight
+        return F.linear(x, self.weight_mu, bias) + F.linear(x * self.eps_in, self.weight_sigma) * self.eps_out
 
 
 class RainbowHead(nn.Module):
@@ -359,6 +388,7 @@ class RainbowNatureCNN(nn.Module):
     """Rainbow for stacks of uint8 frames: ``NatureCNN``'s torso under a ``RainbowHead`` (its 512 hidden units)."""
 
     kind, label, convs, hidden = "nature_cnn", "Nature CNN", NATURE_CONVS, 512
+    channels_last = False  # the scaled input's layout; for_speed sets it to its conv weights' (NHWC on the CPU)
 
     def __init__(self, n_actions: int, in_channels: int = 4, atoms: int = 51, v_min: float = -10.0,
                  v_max: float = 10.0, noisy: bool = True, sigma0: float = 0.5,
@@ -375,7 +405,8 @@ class RainbowNatureCNN(nn.Module):
 
     def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
         """Log-probabilities of each action's return over the support, ``(B, n_actions, atoms)``."""
-        return self.head(self.torso(scaled_pixels(obs.flatten(1, -3))))  # uint8 (B, C, H, W), scaled by 1/255
+        pixels = scaled_pixels(obs.flatten(1, -3), self.channels_last)  # uint8 (B, C, H, W), scaled by 1/255
+        return self.head(self.torso(pixels))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return (self.log_probs(obs).exp() * self.support).sum(dim=-1)  # Q(s, a) = E[Z(s, a)]
@@ -567,6 +598,7 @@ def for_speed(network: nn.Module, device: str | torch.device = "cpu") -> nn.Modu
     network.to(device)
     if device.type == "cpu" and network.config.get("kind") in PIXEL_CNNS:
         network.to(memory_format=torch.channels_last)
+        network.channels_last = True  # its input is scaled into NHWC too: the conv need not reorder it
     return network
 
 

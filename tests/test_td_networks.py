@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.networks import (
     NETWORKS,
+    NOISY_WEIGHT_ROWS,
     RAINBOW,
     DataEfficientCNN,
     DuelingHead,
@@ -116,10 +117,14 @@ def test_scaled_pixels_are_exactly_the_out_of_place_division_and_leave_the_input
 
 
 def test_channels_last_scaling_gives_the_nchw_network_exactly():
-    frames = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
-    nhwc = scaled_pixels(frames, channels_last=True)
-    assert nhwc.is_contiguous(memory_format=torch.channels_last) and not nhwc.is_contiguous()
-    assert torch.equal(nhwc, frames.float() / 255.0)
+    generator = torch.Generator().manual_seed(0)
+    for channels in (1, 2, 3, 4, 8, 12):  # packed into one integer per pixel for 2, 4 and 8; copied otherwise
+        frames = torch.randint(0, 256, (5, channels, 84, 84), dtype=torch.uint8, generator=generator)
+        for batch in (frames, frames[:, :, ::2]):  # contiguous, and a strided view
+            nhwc = scaled_pixels(batch, channels_last=True)
+            assert nhwc.is_contiguous(memory_format=torch.channels_last), channels
+            assert torch.equal(nhwc, batch.float() / 255.0), channels
+    frames = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8, generator=generator)
     torch.manual_seed(0)
     net = for_speed(NatureCNN(6))
     assert net.torso[0].weight.is_contiguous(memory_format=torch.channels_last)  # the CPU layout
@@ -129,8 +134,9 @@ def test_channels_last_scaling_gives_the_nchw_network_exactly():
         q.square().sum().backward()
         return [q.detach()] + [p.grad.clone() for p in net.parameters()]
 
-    fast = q_and_grads(net.head(net.torso(nhwc)))  # the layers on the channels-last batch
-    plain = q_and_grads(net(frames))  # and on the NCHW batch the network scales itself
+    assert net.channels_last  # so the network scales its uint8 input into NHWC itself
+    fast = q_and_grads(net(frames))
+    plain = q_and_grads(net.head(net.torso(frames.float() / 255.0)))  # an NCHW batch, which the conv reorders
     assert all(torch.equal(a, b) for a, b in zip(fast, plain, strict=True))
 
 
@@ -363,13 +369,25 @@ def test_distributional_noisy_networks():
         assert torch.equal(net(obs), net(obs))
 
 
-def test_noisy_linear_computes_the_factorized_noisy_weights():
+@pytest.mark.parametrize("rows", [1, NOISY_WEIGHT_ROWS - 1, NOISY_WEIGHT_ROWS, 32])  # two products / built weight
+def test_noisy_linear_computes_the_factorized_noisy_weights(rows):
+    """Both ways of computing the layer (two products for a few rows, the built noisy weight for a batch) give the
+    naive formula's outputs and gradients."""
     torch.manual_seed(1)
     layer = NoisyLinear(8, 3)
-    x = torch.randn(2, 8)
-    weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
-    bias = layer.bias_mu + layer.bias_sigma * layer.eps_out
-    torch.testing.assert_close(layer(x), x @ weight.T + bias)
+    x = torch.randn(rows, 8, requires_grad=True)
+    mu_w, sigma_w, mu_b, sigma_b = (p.detach().clone().requires_grad_() for p in
+                                    (layer.weight_mu, layer.weight_sigma, layer.bias_mu, layer.bias_sigma))
+    x_ref = x.detach().clone().requires_grad_()
+    weight = mu_w + sigma_w * torch.outer(layer.eps_out, layer.eps_in)
+    reference = x_ref @ weight.T + (mu_b + sigma_b * layer.eps_out)
+    out = layer(x)
+    torch.testing.assert_close(out, reference)
+    out.square().sum().backward()
+    reference.square().sum().backward()
+    for mine, naive in zip((x, layer.weight_mu, layer.weight_sigma, layer.bias_mu, layer.bias_sigma),
+                           (x_ref, mu_w, sigma_w, mu_b, sigma_b), strict=True):
+        torch.testing.assert_close(mine.grad, naive.grad)
 
 
 @pytest.mark.parametrize("max_norm", [1e-3, 0.5, 1e3])  # clipped hard, clipped, left alone
@@ -540,7 +558,8 @@ def _outputs(net: torch.nn.Module, obs: torch.Tensor) -> dict[str, torch.Tensor]
 def test_the_networks_of_the_commit_before_load_and_compute_the_same(case):
     """Every network as commit 6fba10b built it (before Rainbow's became one class each): its config rebuilds the
     same state-dict names and parameter order (what model files and optimizer states hold); a seeded build gives
-    the same initial weights, bit for bit; a model file it wrote loads and computes the same outputs."""
+    the same initial weights, bit for bit; a model file it wrote loads and computes the same outputs (bit for bit,
+    or to float rounding for noisy networks, whose batches now build their noisy weight)."""
     from tests.fixtures.make_old_networks import inputs, sha
 
     old = torch.load(OLD, weights_only=True)["cases"][case]
@@ -558,7 +577,13 @@ def test_the_networks_of_the_commit_before_load_and_compute_the_same(case):
         net = build_q_network(old["config"])
         net.load_state_dict(old["state_dict"])
     for key, value in _outputs(net, obs).items():
-        assert torch.equal(value, old[key]), key
+        if not old["config"].get("noisy"):
+            assert torch.equal(value, old[key]), key
+        elif key == "bf16":  # a batch's noisy weight is now built before its one bf16 product: rounded once, not twice
+            reference = old[key].float()
+            torch.testing.assert_close(value, reference, rtol=2**-7, atol=2**-7 * reference.abs().max().item())
+        else:  # the same sums in another order (NoisyLinear, NOISY_WEIGHT_ROWS)
+            torch.testing.assert_close(value, old[key], rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("case", sorted(torch.load(OLD, weights_only=True)["cases"]))
@@ -642,3 +667,22 @@ def test_window_nstep_target_by_hand_and_its_one_step_case():
     assert torch.equal(window_nstep_target(r, d, v.max(dim=2).values, 1), one_step)  # bit for bit
     with pytest.raises(ValueError, match="n >= 1"):
         window_nstep_target(r, d, v.max(dim=2).values, 0)
+
+
+@pytest.mark.parametrize("algo", ["rainbow_der", "dqn_every_step"])
+def test_one_learning_step_computes_what_the_commit_before_the_faster_step_did(algo):
+    """The update of rainbow_atari.py (data-efficient preset) and dqn_atari.py on a seeded buffer, against what
+    commit 75ce813 computed (tests/fixtures/make_update_reference.py): the same batch, loss, per-transition losses
+    and priorities, clipped gradients and parameters after Adam. DQN's step is the same bit for bit; Rainbow's noisy
+    layers now build their noisy weight for a batch, the same sums in another order."""
+    from tests.fixtures.make_update_reference import update
+
+    reference = torch.load(Path(__file__).parent / "fixtures" / "update_reference.pt", weights_only=True)[algo]
+    ours = update(algo)
+    assert ours.keys() == reference.keys()
+    assert torch.equal(ours["indices"], reference["indices"])
+    for key, value in reference.items():
+        if algo == "dqn_every_step":
+            assert torch.equal(ours[key], value), key
+        else:
+            torch.testing.assert_close(ours[key], value, rtol=1e-4, atol=1e-7, msg=key)
