@@ -1,6 +1,6 @@
 """A Crafter run's per-achievement table, from one of its checkpoints: training episodes, evaluations, random play.
 
-    python scripts/crafter_table.py --checkpoint ~/dqn_runs/Crafter_dqn_seed0/checkpoints/dqn_crafter_350000_steps.pt \
+    python docs/crafter_table.py --checkpoint ~/dqn_runs/Crafter_dqn_seed0/checkpoints/dqn_crafter_350000_steps.pt \
         --random benchmarks/results/crafter_random.json
 
 Prints a markdown table with one row per achievement (Crafter's own order) and the Crafter score
@@ -8,7 +8,10 @@ last. Columns: random play (a ``benchmarks/crafter_random.py`` result, if ``--ra
 the success rate over every training episode up to the checkpoint, which is what the run prints at
 its end and what the Crafter paper reports; then each evaluation the run had made by then. Rates are
 percentages of episodes. Works during a run, on any checkpoint of ``dqn_crafter.py`` or
-``rainbow_crafter.py``.
+``rainbow_crafter.py``; a checkpoint of another env is one error line.
+
+A tool of the Crafter family, beside its page (docs/crafter.md), not in scripts/: the scripts reach
+the families only through the registry (``dqn_core.envs.families()``), and this one is about one.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from dqn_core.checkpoint import load_checkpoint
-from dqn_core.envs.crafter import achievements, crafter_score, success_rates
+from dqn_core.envs.crafter import FAMILY, achievements, crafter_score, success_rates
 from dqn_core.errors import UsageError
 from dqn_core.run import parse_args
 
@@ -38,6 +41,10 @@ def _steps(step: int) -> str:
 
 def columns(saved: dict[str, Any], random: dict[str, Any] | None = None) -> list[tuple[str, dict[str, float]]]:
     """``[(heading, {achievement: percent})]``: random play, all training episodes, each evaluation."""
+    env_id = (saved.get("args") or {}).get("env_id")
+    if env_id is not None and not FAMILY.owns(env_id):
+        raise UsageError(f"this is a checkpoint of {env_id}, not of a Crafter run; give one of algos/dqn_crafter.py "
+                         "or algos/rainbow_crafter.py")
     run = saved.get("run") or {}
     if "extras_total" not in run:
         raise UsageError("this checkpoint holds no episode counts; give a training checkpoint "

@@ -11,6 +11,10 @@ state)`` puts them back into an env built the same way. Captured:
   Red's PyBoy env and MiniGrid's view wrapper their games), what the innermost such layer returns;
   for other envs, the base env's plain attributes (CartPole's, Acrobot's, MountainCar's ``state``).
 
+An older checkpoint may keep what a layer now captures at the state's top level, under the keys
+its family names (``Family.state_keys``; the family that built the env is loaded): they go to that
+layer's ``restore_state`` as before.
+
 ``state_fits(env, state)`` is False for a state saved from a differently wrapped env (an older
 version of the wrappers, say): ``restore_env_state`` raises ``ValueError`` for it.
 
@@ -25,6 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dqn_core.envs import loaded
 from dqn_core.envs.common import wrapper_chain
 
 _PLAIN = (bool, int, float, str, type(None))
@@ -98,8 +103,9 @@ def restore_env_state(env: gym.Env, state: dict[str, Any]) -> None:
     for wrapper, attributes in zip(wrappers, state["wrappers"], strict=True):
         _set_attributes(wrapper, attributes)
     base.np_random.bit_generator.state = state["np_random"]
-    if "ale" in state:  # checkpoints written before the Atari family captured its emulator itself
-        state = {**state, "captured": {"ale": state["ale"]}}
+    older = {key: state[key] for family in loaded() for key in family.state_keys if key in state}
+    if older:  # a checkpoint written before the family's layer captured these itself
+        state = {**state, "captured": older}
     if "captured" in state:
         _capturer(env).restore_state(state["captured"])
     else:

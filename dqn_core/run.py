@@ -10,7 +10,8 @@
   beside it in the file's ``Args`` (``gamma: within(float, 0, 1) = 0.99``), shown by ``--help``. A
   numeric flag without one is refused in one line naming the file and the flag. ``check_args``
   checks each numeric field ``args`` has against its range, then the settings that only fail
-  together (batch size larger than the buffer, ...), ``--device`` and the folder names.
+  together (batch size larger than the buffer, ...), ``--device``, the folder names, and the flags
+  of each family the training file loaded (``Family.check_args``).
 - ``pick_device(name, bf16=False)``: ``auto`` takes CUDA, then MPS, then the CPU; an unavailable
   device, a CUDA index that does not exist, or ``--bf16`` where bfloat16 autocast is not supported
   (MPS, CUDA before Ampere) is one ``UsageError`` line.
@@ -49,6 +50,7 @@ import numpy as np
 import torch
 import tyro
 
+from dqn_core import envs
 from dqn_core.checkpoint import load_checkpoint
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 
@@ -140,19 +142,12 @@ def check_args(args: Any) -> None:
             raise UsageError(f"{_source(type(args))}: {flag(name)} has no stated range; annotate it in Args as "
                              f"{name}: within(int or float, low, high) = ...")
         need(a[name] in valid, f"{flag(name)} must be {valid.text}, got {a[name]}")
-    if "hold_frames" in a and "action_frames" in a:
-        need(a["hold_frames"] <= a["action_frames"], f"--hold-frames {a['hold_frames']} is longer than the step, "
-             f"--action-frames {a['action_frames']}; hold a button for at most the frames of one step")
     if "batch_size" in a and "buffer_size" in a:
         need(a["batch_size"] <= a["buffer_size"], f"--batch-size {a['batch_size']} is larger than "
              f"--buffer-size {a['buffer_size']}; lower one or raise the other")
     if "hidden" in a:
         need(len(a["hidden"]) >= 1 and all(1 <= h <= 4096 for h in a["hidden"]),
              f"--hidden needs one or more layer sizes, each in [1, 4096], got {' '.join(map(str, a['hidden']))}")
-    if "screen_size" in a:
-        need(len(a["screen_size"]) == 2 and all(36 <= x <= 1024 for x in a["screen_size"]),
-             f"--screen-size needs a height and a width, each in [36, 1024] (the Nature CNN's smallest input is "
-             f"36x36), got {' '.join(map(str, a['screen_size']))}")
     if "v_min" in a and "v_max" in a:
         need(a["v_min"] < a["v_max"], f"--v-min {a['v_min']} must be below --v-max {a['v_max']}")
     if "n_step" in a and "buffer_size" in a:
@@ -178,6 +173,9 @@ def check_args(args: Any) -> None:
         index = name.removeprefix("cuda:")
         need(name in ("auto", "cpu", "cuda", "mps") or (name.startswith("cuda:") and index.isdigit()),
              f"--device must be {DEVICES}, got {name!r}")
+    for family in envs.loaded():  # the training file's own family checks the flags it adds
+        if family.check_args is not None:
+            family.check_args(a)
 
 
 def _resume_defaults(cls: type[T], argv: list[str]) -> T | None:

@@ -5,8 +5,9 @@
 
 Plays one greedy episode (``--epsilon`` for random actions) with the model's env, records the
 Q-value of every action at every step (for a distributional model, its expected value) and draws one
-line per action, with the action taken marked below. The model's action names come from the env
-(``get_action_meanings`` for Atari; LunarLander's engines by name) where it has them. Also writes
+line per action, with the action taken marked below. The actions are named by the family that
+built the env (``Family.action_names``: the ALE's names, a control task's pushes, ...) where it
+names them, else "action 0", "action 1", .... Also writes
 the values as CSV next to the image (``step, action, reward, q_<action>...``). Needs matplotlib
 (``pip install -e ".[plot]"``). Works for every training file's model files and checkpoints.
 """
@@ -19,15 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dqn_core.envs.common import wrapper_chain
+from dqn_core.envs import family_for
 from dqn_core.errors import UsageError
 from dqn_core.evaluation import Policy
 from dqn_core.experiment import env_for_model, load_model
+from dqn_core.networks import reads_pixels
 from dqn_core.run import parse_args, pick_device, within
-
-NAMES = {"LunarLander-v3": ["nothing", "left engine", "main engine", "right engine"],
-         "CartPole-v1": ["push left", "push right"], "MountainCar-v0": ["left", "none", "right"],
-         "Acrobot-v1": ["torque -1", "torque 0", "torque +1"]}
 
 
 @dataclass
@@ -48,14 +46,12 @@ class Args:
     """auto, cpu, cuda, cuda:N or mps"""
 
 
-def action_names(env, env_id: str, n: int) -> list[str]:
-    meanings = getattr(env.unwrapped, "get_action_meanings", None)
-    if meanings is not None:
-        return [m.lower() for m in meanings()]
-    for layer in wrapper_chain(env):  # ViZDoom's ButtonActions names its button presses
-        if hasattr(layer, "meanings"):
-            return [m.lower() for m in layer.meanings]
-    return NAMES.get(env_id, [f"action {i}" for i in range(n)])
+def action_names(env, env_id: str, pixels: bool) -> list[str]:
+    """The family's name for each action of ``env`` (the one ``env_for_model`` built), else "action i"."""
+    n = int(env.action_space.n)
+    family = family_for(env_id, pixels)
+    names = family.action_names(env_id, env) if family.action_names is not None else None
+    return list(names) if names is not None and len(names) == n else [f"action {i}" for i in range(n)]
 
 
 if __name__ == "__main__":
@@ -67,7 +63,7 @@ if __name__ == "__main__":
     env_id = args.env_id or saved["env_id"]
     env = env_for_model(args.model, saved, env_id, seed=args.seed)
     n_actions = int(env.action_space.n)
-    names = action_names(env, env_id, n_actions)
+    names = action_names(env, env_id, reads_pixels(saved["network"]))
     try:
         import matplotlib
 

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from dqn_core.envs import families
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Tiny settings: every phase of the loop (random play, training, target sync, eval, checkpoint)
@@ -60,15 +62,28 @@ def load_benchmark(name: str, monkeypatch):
     return bench
 
 
-# module -> the extra of pyproject.toml that installs it
-EXTRAS = {"vizdoom": "vizdoom", "crafter": "crafter", "pyboy": "pyboy", "minigrid": "minigrid", "ray": "sweep",
-          "Box2D": "box2d", "matplotlib": "plot", "zstandard": "compress", "rliable": "rliable", "pygame": "render"}
+# the optional tools the tests use beyond the env families: module -> the extra of pyproject.toml that installs it
+TOOLS = {"ray": "sweep", "Box2D": "box2d", "matplotlib": "plot", "zstandard": "compress", "rliable": "rliable",
+         "pygame": "render"}
 
 
-def needs(*modules: str) -> pytest.MarkDecorator:
-    """Skip unless each module is installed, naming the extra that installs it (the core tier runs without any)."""
-    absent = [m for m in modules if importlib.util.find_spec(m) is None]
-    reason = ", ".join(f'{m} is not installed (pip install -e ".[{EXTRAS[m]}]")' for m in absent)
+def missing_extra(name: str) -> str | None:
+    """The extra to install for ``name`` when it is missing, else None: ``name`` is a family of the registry
+    (``dqn_core.envs.families()``: its ``missing_extra()``) or a module of ``TOOLS``."""
+    family = next((f for f in families() if f.name == name), None)
+    if family is not None:
+        return family.missing_extra()
+    if name not in TOOLS:
+        raise ValueError(f"needs({name!r}): neither a family ({', '.join(f.name for f in families())}) nor a tool "
+                         f"of tests/helpers.py's TOOLS ({', '.join(TOOLS)})")
+    return TOOLS[name] if importlib.util.find_spec(name) is None else None
+
+
+def needs(*names: str) -> pytest.MarkDecorator:
+    """Skip unless each family or tool is installed, naming the extra that installs it (the core tier runs without
+    any extra): "needs the 'minatar' extra: pip install -e '.[minatar]'"."""
+    absent = sorted({extra for extra in map(missing_extra, names) if extra is not None})
+    reason = "; ".join(f"needs the '{extra}' extra: pip install -e '.[{extra}]'" for extra in absent)
     return pytest.mark.skipif(bool(absent), reason=reason)
 
 

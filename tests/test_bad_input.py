@@ -627,14 +627,13 @@ def test_e2e_list_envs_no_match(background: Background, job: str):
     result = background.result(job)
     assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
     lines = [line for line in result.stdout.splitlines() if line.strip()]
-    assert lines == ["# 0 ids; pass one to algos/dqn_atari.py --env-id"]
+    assert lines[-1] == "# 0 ids" and all(line.startswith("#") for line in lines), lines
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("job", ["list-envs-unknown-family"])
 def test_e2e_list_envs_unknown_family(background: Background, job: str):
-    result = background.result(job)  # tyro refuses the value (in its own boxed message, not one line)
+    result = background.result(job)
     shown = f"exit code {result.returncode}\nstdout:\n{result.stdout[-300:]}\nstderr:\n{result.stderr}"
-    assert result.returncode != 0 and "Traceback" not in result.stderr, shown
-    assert "--family" in result.stderr, shown
-    assert "NoFrameskip-v4" not in result.stdout and " ids; " not in result.stdout, shown
+    assert result.returncode == 2 and error_line(result).startswith("error: --family 'v6' is not a family"), shown
+    assert "atari, classic" in result.stderr and result.stdout == "", shown

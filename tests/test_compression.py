@@ -17,10 +17,10 @@ import dqn_core.checkpoint
 from dqn_core.checkpoint import MISSING_ZSTD, default_codec, load_checkpoint, pack, save_checkpoint, unpack_into
 from dqn_core.errors import CheckpointError
 from dqn_core.replay.buffers import FrameReplayBuffer, ReplayBuffer
-from tests.helpers import anonymous_bytes
+from tests.helpers import anonymous_bytes, needs
 
 HAVE_ZSTD = importlib.util.find_spec("zstandard") is not None
-CODECS = ["zlib", pytest.param("zstd", marks=pytest.mark.skipif(not HAVE_ZSTD, reason='needs ".[compress]"'))]
+CODECS = ["zlib", pytest.param("zstd", marks=needs("zstandard"))]
 DTYPES = [np.uint8, np.bool_, np.int32, np.int64, np.float32, np.float64]
 
 

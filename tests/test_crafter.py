@@ -131,7 +131,7 @@ def test_the_random_play_benchmark_counts_each_ended_episode_once(monkeypatch):
 
 
 def test_the_table_script_reads_training_and_eval_rates_from_a_checkpoint(tmp_path):
-    """scripts/crafter_table.py: 4 training episodes, 3 with wood and 1 with a table, and one evaluation."""
+    """docs/crafter_table.py: 4 training episodes, 3 with wood and 1 with a table, and one evaluation."""
     names = achievements()
     totals = {f"achievement_{n}": 0.0 for n in names} | {"achievement_collect_wood": 3.0,
                                                          "achievement_place_table": 1.0}
@@ -141,7 +141,7 @@ def test_the_table_script_reads_training_and_eval_rates_from_a_checkpoint(tmp_pa
                                                              "extras_history": [evaluation]}})
     random = {"episodes": 9, "success_rates": {n: 0.0 for n in names}}
     (tmp_path / "random.json").write_text(json.dumps(random))
-    result = run("scripts/crafter_table.py", "--checkpoint", str(tmp_path / "c.pt"), "--random",
+    result = run("docs/crafter_table.py", "--checkpoint", str(tmp_path / "c.pt"), "--random",
                  str(tmp_path / "random.json"))
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
@@ -150,8 +150,13 @@ def test_the_table_script_reads_training_and_eval_rates_from_a_checkpoint(tmp_pa
     by_hand = math.exp((math.log(76) + math.log(26)) / 22) - 1, math.exp(math.log(51) / 22) - 1
     assert lines[-1] == f"| **Crafter score (%)** | **0.00** | **{by_hand[0]:.2f}** | **{by_hand[1]:.2f}** |"
     save_checkpoint(tmp_path / "model.pt", {"step": 250, "q_network": {}})
-    result = run("scripts/crafter_table.py", "--checkpoint", str(tmp_path / "model.pt"))
+    result = run("docs/crafter_table.py", "--checkpoint", str(tmp_path / "model.pt"))
     assert result.returncode != 0 and "holds no episode counts" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    save_checkpoint(tmp_path / "other.pt", {"step": 250, "args": {"env_id": "CartPole-v1"},
+                                            "run": {"extras_total": {}, "extras_episodes": 0}})
+    result = run("docs/crafter_table.py", "--checkpoint", str(tmp_path / "other.pt"))
+    assert result.returncode == 2 and "checkpoint of CartPole-v1, not of a Crafter run" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
 
 

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import importlib.util
+import pkgutil
 import subprocess
 import sys
 import warnings
+from importlib.metadata import metadata
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+import dqn_core
+from dqn_core.env_state import env_state, restore_env_state
 from dqn_core.envs import families, family_for
 from dqn_core.envs.atari import make_atari_env
 from dqn_core.envs.classic import make_classic_env
@@ -19,7 +26,7 @@ from dqn_core.envs.crafter import make_crafter_env
 from dqn_core.envs.minatar import make_minatar_env
 from dqn_core.envs.vizdoom import make_vizdoom_env
 from dqn_core.errors import UsageError
-from tests.helpers import ROOT, needs
+from tests.helpers import ROOT, TOOLS, needs
 
 BUILDERS = {  # every env the library builds
     "atari-v4": lambda: make_atari_env("PongNoFrameskip-v4"),
@@ -97,17 +104,24 @@ def test_a_family_never_loads_another_familys_stack(script, foreign):
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-FAMILY_MODULES = ("dqn_core.envs.atari", "dqn_core.envs.classic", "dqn_core.envs.crafter", "dqn_core.envs.minatar",
-                  "dqn_core.envs.minigrid", "dqn_core.envs.pokemon", "dqn_core.envs.popgym", "dqn_core.envs.vizdoom",
-                  "dqn_core.envs.gridworld")
+def family_modules() -> list[str]:
+    """The module of each family of the registry (``families()``), and each family's engine."""
+    mine = [name for name, module in list(sys.modules.items())
+            if any(getattr(module, "FAMILY", None) is family for family in families())]
+    assert len(mine) == len(families())
+    return sorted(mine + [family.engine for family in families() if family.engine])
 
 
 def test_the_harness_and_the_scripts_import_no_env_family():
-    """They reach the families only through the registry, when they need one (``family_for``)."""
-    code = ("import importlib.util, sys; sys.path.insert(0, 'scripts');"
-            "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.env_state, dqn_core.run;"
-            "[importlib.import_module(m) for m in ('render', 'q_values', 'check_task', 'sweep')];"
-            f"bad = [m for m in {FAMILY_MODULES!r} if m in sys.modules];"
+    """Every module of dqn_core outside dqn_core/envs/ and every script reaches the families only through the
+    registry, when it needs one (``family_for``, ``families()``): importing them all loads no family and no engine."""
+    harness = [m.name for m in pkgutil.walk_packages(dqn_core.__path__, "dqn_core.")
+               if not m.name.startswith("dqn_core.envs.")]
+    scripts = sorted(p.stem for p in (ROOT / "scripts").glob("*.py"))
+    assert "dqn_core.run" in harness and "list_envs" in scripts
+    code = ("import importlib, sys; sys.path.insert(0, 'scripts');"
+            f"[importlib.import_module(m) for m in {harness + scripts!r}];"
+            f"bad = [m for m in {family_modules()!r} if m in sys.modules];"
             "print(bad); sys.exit(bool(bad))")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -180,3 +194,74 @@ def test_unknown_ids_and_missing_extras_are_one_line(monkeypatch):
         make_classic_env("LunarLander-v3")
     assert str(refused.value) == 'LunarLander-v3 needs a package that is not installed; install it with: ' \
                                  'pip install -e ".[box2d]"'
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    ({"hold_frames": 9, "action_frames": 4}, "--hold-frames 9 is longer than the step, --action-frames 4; hold"),
+    ({"screen_size": (30, 45)}, "--screen-size needs a height and a width, each in [36, 1024]"),
+    ({"screen_size": (84,)}, "--screen-size needs a height and a width"),
+    ({"hold_frames": 4, "action_frames": 4, "screen_size": (36, 1024)}, None),
+])
+def test_check_args_runs_each_loaded_familys_own_flag_checks(flags, message):
+    import dqn_core.envs.pokemon  # noqa: F401  (loaded, as their training files load them; no engine needed)
+    import dqn_core.envs.vizdoom  # noqa: F401
+    from dqn_core.run import check_args, within
+
+    kinds = {"hold_frames": within(int, 1), "action_frames": within(int, 1), "screen_size": tuple[int, ...]}
+    args = dataclasses.make_dataclass("Args", [(name, kinds[name]) for name in flags])(**flags)
+    if message is None:
+        check_args(args)
+        return
+    with pytest.raises(UsageError) as refused:
+        check_args(args)
+    assert str(refused.value).startswith(message) and "\n" not in str(refused.value)
+
+
+def test_each_family_names_its_actions_where_it_can():
+    q_values = importlib.import_module("scripts.q_values")
+    assert q_values.action_names(make_classic_env("CartPole-v1"), "CartPole-v1", False) == ["push left", "push right"]
+    assert q_values.action_names(make_classic_env("FrozenLake-v1"), "FrozenLake-v1", False) \
+        == [f"action {i}" for i in range(4)]  # the family names none
+    pong = q_values.action_names(make_atari_env("PongNoFrameskip-v4"), "PongNoFrameskip-v4", True)
+    assert pong == ["noop", "fire", "right", "left", "rightfire", "leftfire"]
+    grid = q_values.action_names(make_atari_env("dqn/GridWorldImage-v0"), "dqn/GridWorldImage-v0", True)
+    assert grid == [f"action {i}" for i in range(4)]  # a pixel env the Atari family plays but cannot name
+
+
+def test_an_older_checkpoints_top_level_env_state_keys_still_restore():
+    """Checkpoints written before the Atari family captured its emulator kept it at the top, as "ale"."""
+    env, again = make_atari_env("BreakoutNoFrameskip-v4"), make_atari_env("BreakoutNoFrameskip-v4")
+    env.reset(seed=1)
+    again.reset(seed=2)
+    for _ in range(30):
+        env.step(1)
+    state = env_state(env)
+    older = {**{k: v for k, v in state.items() if k != "captured"}, **state["captured"]}
+    assert set(state["captured"]) <= {key for family in families() for key in family.state_keys}
+    restore_env_state(again, older)
+    for action in (2, 3, 1, 0, 2):
+        assert np.array_equal(env.step(action)[0], again.step(action)[0])
+
+
+def test_list_envs_lists_every_family_and_names_a_missing_engines_extra(monkeypatch):
+    list_envs = importlib.import_module("scripts.list_envs")
+    lines = list_envs.listing()
+    for family in families():
+        heads = [line for line in lines if line.startswith(f"# {family.name}: ")]
+        extra = family.missing_extra()
+        assert heads == ([f'# {family.name}: not installed; pip install -e ".[{extra}]" to list its ids'] if extra
+                         else [f"# {family.name}: {len(family.offered_ids())} ids for {family.training_file} --env-id"])
+    assert "CartPole-v1" in lines and "PongNoFrameskip-v4" in lines and lines[-1].endswith(" ids")
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "minatar" else real(name, *a))
+    assert list_envs.listing(family="minatar") == ['# minatar: not installed; pip install -e ".[minatar]" to list '
+                                                   'its ids', "# 0 ids"]
+    with pytest.raises(UsageError, match="^--family 'v6' is not a family; use all or one of atari, classic"):
+        list_envs.listing(family="v6")
+
+
+def test_every_extra_the_tests_and_families_name_is_an_extra_of_the_project():
+    extras = metadata("dqn").get_all("Provides-Extra")  # pyproject.toml's optional-dependencies, as installed
+    named = {f.extra for f in families() if f.extra} | {e for f in families() for e in f.extras.values()}
+    assert named | set(TOOLS.values()) <= set(extras), sorted(named | set(TOOLS.values()) - set(extras))
+    assert all(bool(f.extra) == bool(f.engine) for f in families())  # an engine comes with the extra installing it

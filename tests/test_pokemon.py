@@ -20,7 +20,7 @@ from dqn_core.errors import UsageError
 from tests.gameboy_rom import START_X, START_Y, WIDTH, build_test_rom, rom_with, write_test_game
 from tests.helpers import needs, run, run_in_process
 
-pytestmark = [pytest.mark.slow, needs("pyboy")]
+pytestmark = [pytest.mark.slow, needs("pokemon")]
 
 FAST = {"hold_frames": 2, "action_frames": 4}  # the test ROM moves on a new press: a short step is enough
 DOWN, LEFT, RIGHT, UP, A, B = range(6)

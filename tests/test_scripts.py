@@ -80,8 +80,9 @@ def test_plot_curves(tiny_runs, tmp_path):
 
 def test_list_envs():
     result = run("scripts/list_envs.py", "--grep", "pong")
-    assert result.returncode == 0
-    assert result.stdout.splitlines()[:2] == ["ALE/Pong-v5", "PongNoFrameskip-v4"]
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == ["# atari: 2 ids for algos/dqn_atari.py --env-id", "ALE/Pong-v5",
+                                          "PongNoFrameskip-v4", "# 2 ids"]
 
 
 @pytest.mark.parametrize("flags, calls", [((), (400, 400)), (("--exploration-final-eps", "1"), (0, 0)),

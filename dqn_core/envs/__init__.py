@@ -13,18 +13,23 @@
 
 Each family module ends with ``FAMILY = Family(...)``: which env ids it owns, how it rebuilds the
 env a saved model plays, how it puts its ids into gymnasium's registry, which extra installs what
-it needs, and its training file. ``families()`` finds every module of this package that declares
-one, so adding a family adds no line anywhere else; the harness (``dqn_core.experiment``, the
-scripts) asks ``family_for(env_id)`` and never imports a family by name. Env-state capture for
-exact resume is a layer's own ``capture_state`` / ``restore_state`` (``dqn_core.env_state``).
+it needs, its training file, and what the scripts and the harness ask of it (its ids for
+``scripts/list_envs.py``, its action names for ``scripts/q_values.py``, its own flag checks for
+``dqn_core.run.check_args``, the env-state keys of older checkpoints). ``families()`` finds every
+module of this package that declares one, so adding a family adds no line anywhere else; the
+harness (``dqn_core.experiment``, ``dqn_core.run``, ``dqn_core.env_state``) and the scripts ask
+``family_for(env_id)``, ``families()`` or ``loaded()`` and never import a family by name. Env-state
+capture for exact resume is a layer's own ``capture_state`` / ``restore_state`` (``dqn_core.env_state``).
 """
 
 from __future__ import annotations
 
 import functools
 import importlib
+import importlib.util
 import pkgutil
 import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,14 +49,43 @@ class Family:
     register: Callable[[], None] | None = None
     """puts the family's ids into gymnasium's registry (UsageError naming the extra if its engine is missing)"""
     extras: dict[str, str] = field(default_factory=dict)
-    """gymnasium entry-point module -> the extra of this project that installs what it needs"""
+    """gymnasium entry-point module -> the extra of this project that installs what it needs (for some of its ids:
+    Box2D's tasks of the classic family; the whole family's engine is ``extra``)"""
     training_file: str = ""
     """the file in algos/ to start from for its tasks (``scripts/check_task.py`` names it)"""
     raw_steps: str = ""
     """what one step of the bare env is, when it is not one agent step (``scripts/check_task.py``)"""
+    extra: str = ""
+    """the extra of this project that installs the family's engine; "" when the runtime dependencies are enough"""
+    engine: str = ""
+    """the module its engine imports as: where it is not installed, ``missing_extra()`` names ``extra``"""
+    env_ids: Callable[[], list[str]] | None = None
+    """the ids it offers (``scripts/list_envs.py``); None: those of gymnasium's registry it owns, after ``register``"""
+    action_names: Callable[[str, Any], list[str] | None] | None = None
+    """``action_names(env_id, env)``: a name per action of an env it built (``scripts/q_values.py``), or None"""
+    check_args: Callable[[dict[str, Any]], None] | None = None
+    """called by ``dqn_core.run.check_args`` with ``vars(args)`` once the family is loaded: checks the flags of its
+    training files that it finds there, raising a one-line UsageError"""
+    state_keys: tuple[str, ...] = ()
+    """top-level keys of env states in checkpoints written before its layer captured them itself
+    (``dqn_core.env_state`` hands them to that layer's ``restore_state``)"""
 
     def owns(self, env_id: str) -> bool:
         return bool(self.ids) and re.search(self.ids, env_id) is not None
+
+    def missing_extra(self) -> str | None:
+        """``extra``, if the family's engine is not installed; else None."""
+        return self.extra if self.engine and importlib.util.find_spec(self.engine) is None else None
+
+    def offered_ids(self) -> list[str]:
+        """The ids it offers, sorted (call it only when ``missing_extra()`` is None)."""
+        if self.env_ids is not None:
+            return sorted(self.env_ids())
+        if self.register is not None:
+            self.register()
+        import gymnasium as gym
+
+        return sorted(env_id for env_id in gym.registry if self.owns(env_id))
 
 
 @functools.cache
@@ -63,6 +97,12 @@ def families() -> tuple[Family, ...]:
         if isinstance(family, Family):
             found.append(family)
     return tuple(found)
+
+
+def loaded() -> tuple[Family, ...]:
+    """The families whose modules this process has imported already (a training file imports its own)."""
+    modules = [module for name, module in list(sys.modules.items()) if name.startswith(f"{__name__}.")]
+    return tuple(module.FAMILY for module in modules if isinstance(getattr(module, "FAMILY", None), Family))
 
 
 def owner(env_id: str) -> Family | None:

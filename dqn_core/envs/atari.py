@@ -47,6 +47,7 @@ Public API::
                    episodic_life=True, clip_reward=True, screen_size=84,
                    render_mode=None) -> gym.Env
     list_atari_env_ids() -> list[str]
+    action_names(env_id, env) -> list[str] | None   # the ALE's, lower case (scripts/q_values.py)
 
 ``make_atari_env`` accepts ``*NoFrameskip-v4`` ids and ``ALE/*-v5`` ids, and any other registered id whose
 observations are already ``(84, 84)`` uint8 frames (``dqn/GridWorldImage-v0``), which it only stacks
@@ -390,6 +391,14 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
     return make_atari_env(env_id, seed=seed, frame_stack=trained["frame_stack"], render_mode=render_mode)
 
 
+def action_names(env_id: str, env: gym.Env) -> list[str] | None:
+    """The ALE's name of each action ("noop", "fire", "upright", ...), or None for a pixel env that is not a game."""
+    meanings = getattr(env.unwrapped, "get_action_meanings", None)
+    return [m.lower() for m in meanings()] if meanings is not None else None
+
+
 FAMILY = Family("atari", model_env, ids=r"^ALE/|NoFrameskip-v\d+$", plays="pixels",
                 register=lambda: gym.register_envs(ale_py), training_file="algos/dqn_atari.py",
-                raw_steps="raw emulator frames: an agent step of algos/dqn_atari.py is 4 of them")
+                raw_steps="raw emulator frames: an agent step of algos/dqn_atari.py is 4 of them",
+                env_ids=list_atari_env_ids, action_names=action_names,
+                state_keys=("ale",))  # older checkpoints kept the emulator at the env state's top level

@@ -11,6 +11,9 @@
   vector (``FrameStack``: at reset k copies of the first). ``seed`` seeds the
   action and observation spaces; pass it to the first ``env.reset(seed=...)`` too. Our own ids
   (``dqn/GridWorld-v0`` and the others of ``dqn_core.envs.gridworld``) are registered on import.
+- ``vector_ids()``: the registered ids of classic control, toy text, Box2D and GridWorld that
+  ``make_classic_env`` builds here (discrete actions, a vector observation); ``ACTION_NAMES``: what
+  the actions of the ladder's control tasks do.
 - ``FAMILY``: what the harness needs: this family plays every vector model whose env no other
   family owns; Box2D's tasks need the ``box2d`` extra.
 """
@@ -69,5 +72,28 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
     return make_classic_env(env_id, seed=seed, render_mode=render_mode, frame_stack=trained.get("frame_stack") or 1)
 
 
+ACTION_NAMES = {"LunarLander-v3": ["nothing", "left engine", "main engine", "right engine"],
+                "CartPole-v1": ["push left", "push right"], "MountainCar-v0": ["left", "none", "right"],
+                "Acrobot-v1": ["torque -1", "torque 0", "torque +1"]}
+_VECTOR_MODULES = ("gymnasium.envs.classic_control", "gymnasium.envs.toy_text", "gymnasium.envs.box2d",
+                   "dqn_core.envs.gridworld")
+
+
+def vector_ids() -> list[str]:
+    """The registered ids of ``_VECTOR_MODULES`` that ``make_classic_env`` builds (Box2D's only with its extra)."""
+    ids = []
+    for env_id, spec in gym.registry.items():
+        if isinstance(spec.entry_point, str) and spec.entry_point.startswith(_VECTOR_MODULES):
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # "CartPole-v0 is out of date": listing it is not using it
+                    make_classic_env(env_id).close()
+            except UsageError:  # continuous actions, image observations, a missing extra
+                continue
+            ids.append(env_id)
+    return ids
+
+
 FAMILY = Family("classic", model_env, plays="vectors", register=gridworld.register,
-                extras={"gymnasium.envs.box2d": "box2d"}, training_file="algos/dqn_cartpole.py")
+                extras={"gymnasium.envs.box2d": "box2d"}, training_file="algos/dqn_cartpole.py",
+                env_ids=vector_ids, action_names=lambda env_id, env: ACTION_NAMES.get(env_id))

@@ -192,4 +192,5 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
                             length=trained.get("episode_length", 10_000), render_mode=render_mode)
 
 
-FAMILY = Family("crafter", model_env, ids=r"^dqn/Crafter", training_file="algos/dqn_crafter.py")  # on import
+FAMILY = Family("crafter", model_env, ids=r"^dqn/Crafter", training_file="algos/dqn_crafter.py",  # registered on import
+                extra="crafter", engine="crafter")

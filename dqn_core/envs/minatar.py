@@ -159,4 +159,4 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
 
 
 FAMILY = Family("minatar", model_env, ids=r"^MinAtar/", register=_register, extras={"dqn_core.envs.minatar": "minatar"},
-                training_file="algos/dqn_minatar.py")
+                training_file="algos/dqn_minatar.py", extra="minatar", engine="minatar")

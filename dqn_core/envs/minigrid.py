@@ -140,4 +140,5 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
 
 
 FAMILY = Family("minigrid", model_env, ids=r"^MiniGrid-", register=_register, extras={"minigrid": "minigrid"},
-                training_file="algos/dqn_minigrid.py")
+                training_file="algos/dqn_minigrid.py", extra="minigrid", engine="minigrid",
+                action_names=lambda env_id, env: [a.name for a in env.unwrapped.actions][:env.action_space.n])

@@ -32,6 +32,8 @@ No ROM ships with dqn and none is downloaded: users bring their own legally obta
   ``PokemonRedEnv -> EpisodeStats -> FrameStack``. ``env_settings(args)`` picks the env's keyword
   arguments out of a training file's args (``max_episode_steps`` is the env's ``max_steps``);
   ``model_env`` rebuilds a trained model's env from them (``dqn_core.experiment.env_for_model``).
+  ``check_flags(args)``: ``--hold-frames`` longer than ``--action-frames`` is one line before the ROM
+  is loaded (``dqn_core.run.check_args``).
 
 ``pyboy`` is the optional extra ``.[pyboy]``; without it, the env is one error line naming it.
 """
@@ -344,4 +346,12 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
                             render_mode=render_mode, **env_settings(trained))
 
 
-FAMILY = Family("pokemon", model_env, ids=r"^dqn/PokemonRed", training_file="algos/dqn_pokemon_red.py")
+def check_flags(args: dict[str, Any]) -> None:
+    """A button held for at most the frames of one step (``dqn_core.run.check_args``)."""
+    if "hold_frames" in args and "action_frames" in args and args["hold_frames"] > args["action_frames"]:
+        raise UsageError(f"--hold-frames {args['hold_frames']} is longer than the step, --action-frames "
+                         f"{args['action_frames']}; hold a button for at most the frames of one step")
+
+
+FAMILY = Family("pokemon", model_env, ids=r"^dqn/PokemonRed", training_file="algos/dqn_pokemon_red.py",
+                extra="pyboy", engine="pyboy", check_args=check_flags)

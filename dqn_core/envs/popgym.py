@@ -37,4 +37,4 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
 
 
 FAMILY = Family("popgym", model_env, ids=r"^popgym-", register=_register, extras={"popgym": "popgym"},
-                training_file="algos/dqn_cartpole.py")
+                training_file="algos/dqn_cartpole.py", extra="popgym", engine="popgym")

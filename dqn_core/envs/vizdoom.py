@@ -29,7 +29,9 @@ What each layer guarantees:
   length of every episode in ``info["episode"]``; ``k`` frames, the first repeated at reset.
 
 ``model_env(env_id, trained, network, seed, render_mode)`` builds the env a trained model plays,
-from the args it was trained with (``dqn_core.experiment.env_for_model``).
+from the args it was trained with (``dqn_core.experiment.env_for_model``). ``check_flags(args)``
+refuses a ``--screen-size`` the Nature CNN cannot read, in one line, before anything is built
+(``dqn_core.run.check_args``); ``action_names(env_id, env)`` is ``ButtonActions.meanings``.
 
 The engine's state cannot be captured (``dqn_core.env_state.restorable`` is False), so a resumed
 run starts a new episode. ``vizdoom`` is the optional extra ``.[vizdoom]``; without it,
@@ -47,7 +49,7 @@ from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
 from dqn_core.envs import Family
-from dqn_core.envs.common import EpisodeStats, FrameStack, Step, did_you_mean, seed_spaces
+from dqn_core.envs.common import EpisodeStats, FrameStack, Step, did_you_mean, seed_spaces, wrapper_chain
 from dqn_core.errors import UsageError
 
 MISSING = 'ViZDoom is not installed; install it with: pip install -e ".[vizdoom]"'
@@ -175,4 +177,20 @@ def model_env(env_id: str, trained: dict[str, Any], network: dict[str, Any], see
                             actions=trained.get("actions"), render_mode=render_mode)
 
 
-FAMILY = Family("vizdoom", model_env, ids=r"^Vizdoom", register=_register, training_file="algos/dqn_vizdoom.py")
+def check_flags(args: dict[str, Any]) -> None:
+    """``--screen-size``: a height and a width the Nature CNN reads (``dqn_core.run.check_args``)."""
+    size = args.get("screen_size")
+    if size is not None and not (len(size) == 2 and all(36 <= x <= 1024 for x in size)):
+        raise UsageError(f"--screen-size needs a height and a width, each in [36, 1024] (the Nature CNN's smallest "
+                         f"input is 36x36), got {' '.join(map(str, size))}")
+
+
+def action_names(env_id: str, env: gym.Env) -> list[str]:
+    """The button presses of ``ButtonActions``, lower case ("move_left+attack")."""
+    layer = next(layer for layer in wrapper_chain(env) if isinstance(layer, ButtonActions))
+    return [m.lower() for m in layer.meanings]
+
+
+FAMILY = Family("vizdoom", model_env, ids=r"^Vizdoom", register=_register, training_file="algos/dqn_vizdoom.py",
+                extra="vizdoom", engine="vizdoom", env_ids=list_vizdoom_env_ids, action_names=action_names,
+                check_args=check_flags)
