@@ -14,6 +14,7 @@ The env families, one module each, behind one registry: ``envs`` (its docstring 
 The harness:
 
 - ``experiment``  -- periodic evaluation, checkpoints, best model and exact resume around the loop.
+- ``monitors``    -- instruments read during training: dead ReLU units, Adam's epsilon-bound steps, PER weights.
 - ``evaluation``  -- greedy evaluation over full games.
 - ``checkpoint``  -- atomic, pickle-free checkpoint files, compressed arrays.
 - ``env_state``   -- snapshot and restore of an env's exact state, for resume.

@@ -3,6 +3,7 @@
     checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
                         "rng": rng, "env": env, "buffer": rb}   # what a checkpoint holds, named in the file
     experiment = Experiment(args, ALGO, checkpoint_parts, eval_env, device)
+    experiment.monitor("dead_units")                       # instruments read during the run (dqn_core.monitors)
     start_step, obs, learning_starts = experiment.begin()  # --resume's step (or 0), the first obs, learning's start
     for global_step in range(start_step, args.total_timesteps):
         ...                                                # act, step, store, train, sync target
@@ -40,6 +41,11 @@ Guarantees:
 - Every ``checkpoint_freq`` steps ``<run>/checkpoints/<algo>_<step>_steps.pt`` is written
   atomically. Every 100 steps the latest TD loss and mean Q are logged and checked: a non-finite
   one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run.
+- Monitors (``experiment.monitor("dead_units", ...)``, see ``dqn_core.monitors``) are read every
+  ``MONITOR_EVERY`` steps once this process has made an update, and at the last step: each value goes to
+  TensorBoard, each summary into the progress line. A non-finite value is logged as read and said in
+  one line per monitor (again only after it was finite); it never stops the run. A run without an
+  update says once, at the end, that nothing was measured. Their state (``dead since``) is in checkpoints.
 - ``resume`` continues exactly where the checkpoint was taken when it holds the buffer (a test
   checks bit-for-bit equality with an uninterrupted run). The run folder: resuming the run's latest
   checkpoint continues in that run's folder (eval rows a killed run wrote after it are redone);
@@ -72,12 +78,14 @@ from dqn_core.checkpoint import default_codec, load_checkpoint, save_checkpoint
 from dqn_core.env_state import env_state, restorable, restore_env_state, state_fits
 from dqn_core.errors import CheckpointError, TrainingDiverged, UsageError
 from dqn_core.evaluation import evaluate
+from dqn_core.monitors import Monitor, build
 from dqn_core.networks import build_q_network, describe, reads_pixels
 from dqn_core.run import RunLogger, make_run_dir, release_run_dir
 
 FORMAT = 2  # version of the checkpoint layout; 1 was the layout before the parts were named
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "mean_length", "episodes")
 CHECK_EVERY = 100  # steps between loss logs and divergence checks
+MONITOR_EVERY = 1000  # steps between monitor readings (a multiple of CHECK_EVERY: after the divergence check)
 
 
 def _numpy(value: Any) -> Any:
@@ -241,6 +249,12 @@ class Experiment:
         self.started: tuple[int, float] = (0, time.time())  # (step, time) when this process began its loop
         self.learning_since: tuple[int, float] | None = None  # ... and when it first trained
         self._train_stats: tuple[torch.Tensor, torch.Tensor] | None = None  # the latest (loss, q_sa)
+        self.monitors: list[Monitor] = []
+        self._monitor_states: dict[str, Any] = {}  # from the checkpoint resumed, for monitors added later
+        self._monitored_at: int | None = None  # the step of the latest reading
+        self._nonfinite: set[str] = set()  # tags whose latest reading was not finite
+        self._monitor_line = ""
+        self.learning_starts: int | None = None  # as begin() tells the loop
         self.log: RunLogger
         self.run_dir: Path
 
@@ -270,6 +284,7 @@ class Experiment:
         learning_starts = self.args.learning_starts
         if self.resumed and not self.buffer_restored:
             learning_starts = step + min(self.args.learning_starts, self.args.buffer_size)
+        self.learning_starts = learning_starts
         return step, obs, learning_starts
 
     def _check_run_folder(self, path: str, step: int) -> None:
@@ -334,6 +349,10 @@ class Experiment:
         self.extras_total = dict(run.get("extras_total", {}))
         self.extras_episodes = int(run.get("extras_episodes", 0))
         self.extras_history = [dict(row) for row in run.get("extras_history", [])]
+        self._monitor_states = dict(run.get("monitors", {}))
+        for monitor in self.monitors:
+            if monitor.name in self._monitor_states:
+                monitor.load_state_dict(self._monitor_states[monitor.name])  # type: ignore[attr-defined]
         self._rewrite_eval_csv()
         self.log = RunLogger(self.run_dir, self.args.total_timesteps, start_step=step, purge_step=step)
         buffer = self.parts["buffer"]
@@ -353,6 +372,31 @@ class Experiment:
         return step
 
     # -- during the loop ------------------------------------------------------------------------
+    def monitor(self, *monitors: str | Monitor) -> None:
+        """Reads these monitors during the run: names of ``dqn_core.monitors.build`` (made from the parts) or
+        objects with ``name``, ``read(step)`` and ``summary()``."""
+        for monitor in monitors:
+            monitor = build(monitor, self.parts) if isinstance(monitor, str) else monitor
+            if monitor.name in self._monitor_states:
+                monitor.load_state_dict(self._monitor_states[monitor.name])  # type: ignore[attr-defined]
+            self.monitors.append(monitor)
+
+    def _read_monitors(self, step: int) -> None:
+        self._monitored_at = step
+        summaries, nonfinite = [], set()
+        for monitor in self.monitors:
+            values = monitor.read(step)
+            bad = {tag: value for tag, value in values.items() if not math.isfinite(value)}
+            for tag, value in values.items():
+                self.log.scalar(tag, value, step)
+            if set(bad) - self._nonfinite:
+                self.log.message(f"step {step}: {', '.join(f'{t} = {v}' for t, v in bad.items())}: "
+                                 f"{monitor.nonfinite_means}; logged as read, the run goes on")
+            nonfinite |= set(bad)
+            summaries.append(monitor.summary())
+        self._nonfinite = nonfinite
+        self._monitor_line = " | ".join(s for s in summaries if s)
+
     def log_episode(self, step: int, info: dict[str, Any]) -> None:
         if "episode" in info:
             self.episodes += 1
@@ -399,11 +443,13 @@ class Experiment:
         if step % CHECK_EVERY == 0:
             self._check_train_stats(step)
             self.log.scalar("charts/epsilon", epsilon, step)
+            if self.monitors and step % MONITOR_EVERY == 0 and self.learning_since is not None:
+                self._read_monitors(step)
         if self.args.eval_freq and step % self.args.eval_freq == 0:
             self.evaluate(step)
         if self.args.checkpoint_freq and step % self.args.checkpoint_freq == 0:
             self._checkpoint(step)
-        self.log.progress(step, epsilon)
+        self.log.progress(step, epsilon, extra=self._monitor_line)
 
     # -- evaluation, models, checkpoints --------------------------------------------------------
     def evaluate(self, step: int) -> None:
@@ -451,7 +497,8 @@ class Experiment:
             "rng": _global_rng(self.device),
             "run": {"episodes": self.episodes, "eval_history": self.eval_history, "best_mean": self.best_mean,
                     "obs": self.obs, "extras_total": self.extras_total, "extras_episodes": self.extras_episodes,
-                    "extras_history": self.extras_history},
+                    "extras_history": self.extras_history,
+                    "monitors": {m.name: m.state_dict() for m in self.monitors if hasattr(m, "state_dict")}},
             "nonfinite": nonfinite,
         }
         suffix = "_nonfinite" if nonfinite else ""
@@ -509,7 +556,13 @@ class Experiment:
     def finish(self) -> None:
         """Evaluate at the last step (unless that just happened) and save the final model."""
         step = self.args.total_timesteps
-        self.log.progress(step, self.epsilon, force=True)
+        if self.monitors and self.learning_since is not None and self._monitored_at != step:
+            self._read_monitors(step)
+        elif self.monitors and self.learning_since is None:
+            self.log.message(f"monitors ({', '.join(m.name for m in self.monitors)}): nothing measured, this run "
+                             f"made no update (it ended at step {step}, learning starts at step "
+                             f"{self.learning_starts})")
+        self.log.progress(step, self.epsilon, force=True, extra=self._monitor_line)
         self._report_speed(step)
         if not self.eval_history or self.eval_history[-1]["step"] != step:
             self.evaluate(step)

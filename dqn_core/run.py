@@ -368,8 +368,9 @@ class RunLogger:
         self.scalar("charts/episodic_return", episode_return, step)
         self.scalar("charts/episodic_length", length, step)
 
-    def progress(self, step: int, epsilon: float, force: bool = False) -> None:
-        """Steps per second are measured since the previous line, so they show the current phase."""
+    def progress(self, step: int, epsilon: float, force: bool = False, extra: str = "") -> None:
+        """Steps per second are measured since the previous line, so they show the current phase; ``extra``
+        (the monitors' summaries) ends the line."""
         now = time.time()
         if not force and now - self.last_print < self.every_s:
             return
@@ -380,6 +381,7 @@ class RunLogger:
         ev = "-" if self.last_eval is None else f"{self.last_eval:.1f}"
         line = (f"step {step:>{len(str(self.total_steps))}}/{self.total_steps} | {sps} sps | eps {epsilon:.3f} | "
                 f"return {ret} | eval {ev} | eta {time.strftime('%H:%M:%S', time.gmtime(eta))}")
+        line += f" | {extra}" if extra else ""
         self.scalar("charts/SPS", sps, step)
         print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", flush=True)
 

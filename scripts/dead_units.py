@@ -15,7 +15,8 @@ observation, runs the noise-free network (eval mode) on them and prints one row 
   on top of a large common part: what follows it sees nearly the same input everywhere.
 - mean output: that mean absolute output, to tell a shrinking variation from a growing common part.
 
-Works for the model files and checkpoints of every feed-forward training file.
+Works for the model files and checkpoints of every feed-forward training file. The counting is
+``dqn_core.monitors.relu_report``, which the training files' live ``dead_units`` monitor uses too.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import torch
 
 from dqn_core.errors import UsageError
 from dqn_core.experiment import env_for_model, load_model
+from dqn_core.monitors import relu_report  # the counting the training files' live dead_units monitor does too
 from dqn_core.run import parse_args, within
 
 
@@ -53,27 +55,6 @@ def observations(env, steps: int, every: int, seed: int) -> np.ndarray:
         if terminated or truncated:
             obs, _ = env.reset()
     return np.stack(kept)
-
-
-def relu_report(q_network: torch.nn.Module, obs: torch.Tensor) -> list[tuple[str, int, int, float, float]]:
-    """(ReLU module name, alive units, units, spread, mean output) for every ReLU of the network, in forward order."""
-    outputs: list[tuple[str, torch.Tensor]] = []
-    hooks = [module.register_forward_hook(lambda m, i, out, name=name: outputs.append((name, out.detach())))
-             for name, module in q_network.named_modules() if isinstance(module, torch.nn.ReLU)]
-    try:
-        with torch.no_grad():
-            q_network(obs)
-    finally:
-        for hook in hooks:
-            hook.remove()
-    rows = []
-    for name, out in outputs:
-        flat = out.flatten(1).float()  # (observations, units); a conv layer's units are its channel-positions
-        alive = int((flat > 0).any(dim=0).sum())
-        size = float(flat.abs().mean())
-        spread = float(flat.std(dim=0).mean()) / size if size > 0 else 0.0
-        rows.append((name, alive, flat.shape[1], spread, size))
-    return rows
 
 
 if __name__ == "__main__":

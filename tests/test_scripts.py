@@ -259,3 +259,18 @@ def test_pong_seeds_tables_each_step_all_seeds_reached_beside_the_reference(tmp_
                      str(tmp_path / "bad"), timeout=120)
         assert failed.returncode != 0 and says in failed.stderr and len(failed.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("algo, tags", [
+    ("dqn_atari", ["dead_units/conv1", "dead_units/conv2", "dead_units/conv3", "dead_units/head.fc1"]),
+    ("per_dqn_atari", ["dead_units/conv1", "per/mean_weight", "per/p_min_over_mean", "adam/eps_bound",
+                       "adam/eps_bound_torso", "adam/eps_bound_head"]),
+    ("rainbow_atari", ["dead_units/conv1", "dead_units/head.advantage.fc1", "per/mean_weight",
+                       "per/p_min_over_mean", "adam/eps_bound", "adam/eps_bound_head"])])
+def test_monitors_write_their_scalars_at_the_last_step(tiny_runs, algo, tags):
+    """A run shorter than dqn_core.experiment.MONITOR_EVERY that learned is still read once, at its last step."""
+    events = EventAccumulator(str(tiny_runs.run_dir(algo) / "tb"))
+    events.Reload()
+    for tag in tags:
+        values = events.Scalars(tag)
+        assert [e.step for e in values] == [240] and 0.0 <= values[0].value <= 1.0, (tag, values)

@@ -53,6 +53,7 @@ class _Prioritized:
         self.max_priority = 1.0
         self.added = 0  # transitions ever added: the one numbered s lives in slot s % capacity
         self._sampled_at = -1  # `added` when the last batch was drawn
+        self.last_weights: np.ndarray | None = None  # the latest batch's weights, read by dqn_core.monitors
 
     def _sampleable_range(self) -> tuple[int, int]:
         """Numbers [first, end) of the transitions that can be sampled now (oldest first)."""
@@ -90,8 +91,9 @@ class _Prioritized:
         indices = self.tree.stratified(batch_size, self.rng)
         self._sampled_at = self.added
         # (N * P(i))^-beta / (N * P_min)^-beta, with P(i) = p_i / total: N and the total cancel out.
-        weights = (self.tree.leaves[indices] / self.tree.min) ** -beta
-        return self.get(indices, weights.astype(np.float32))  # type: ignore[attr-defined]
+        weights = ((self.tree.leaves[indices] / self.tree.min) ** -beta).astype(np.float32)
+        self.last_weights = weights
+        return self.get(indices, weights)  # type: ignore[attr-defined]
 
     def update_priorities(self, indices: np.ndarray, td_errors: Any) -> None:
         if hasattr(td_errors, "detach"):  # a torch tensor, on any device
