@@ -11,18 +11,22 @@ a user would run them:
 
 - In-process, one table per file, generated from its own ``Args`` and the ranges beside its flags
   (``dqn_core.run.within``), so a new numeric flag is covered (or the suite fails because it has no
-  range): for each numeric field, values just outside its range, and NaN for floats, through
-  ``parse_args``. Then the cases that only fail together, the device checks and the env ids: each
-  file's ``__main__`` block run with ``runpy``, from an empty working directory that must stay empty,
-  with ``gymnasium.make`` made to fail so that a check that came too late would show.
+  range): for each numeric field, values just outside its range, and NaN for floats, typed through
+  ``parse_args`` (in the core tier each family's DQN file and the scripts, in the slow tier every file),
+  or set on the file's defaults and given to ``check_args`` (the other files, in the core tier). Then the
+  cases that only fail together, the device checks and the env ids: each file's ``__main__`` block run
+  with ``runpy``, from an empty working directory that must stay empty, with ``gymnasium.make`` made to
+  fail so that a check that came too late would show.
 - End to end, real subprocesses from the repository root (``E2E`` jobs): one flag case and one
   env-id case per family (classic, Atari), an unwritable ``--output-dir`` after the ALE has loaded a
   game, the checkpoint faults, and each script. Each must exit with code 2 and print exactly one
   stderr line, ``error: ...`` (no ALE banner, no warning), and leave its ``--output-dir`` empty.
   The autouse ``background`` fixture starts them when the module starts, ``WORKERS`` at a time,
-  while the in-process tests run; the tests that read them come last.
+  while the in-process tests run; the tests that read them come last. One of them (``E2E_IN_CORE``)
+  is in the core tier, the others in the slow tier.
 
-One tiny training run (a subprocess, shared by the module) makes the checkpoint and model files.
+One tiny training run (in this process when the module starts, shared by the module) makes the checkpoint and model
+files.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ import torch
 import dqn_core.run
 import tests.fake_envs  # noqa: F401  (registers MultiDiscreteToy-v0 for the in-process env checks)
 from dqn_core.errors import CheckpointError, UsageError
-from dqn_core.run import Range, flag, numeric_fields, parse_args, within
+from dqn_core.run import Range, check_args, flag, numeric_fields, parse_args, within
 from tests.helpers import ATARI, CLASSIC, ROOT, needs, run, run_in_process
 
 ALIASES = {"algos/dqn_pokemon_red_pyboy.py"}  # runs dqn_pokemon_red.py itself (tests/test_pokemon.py)
@@ -234,6 +238,7 @@ E2E_FLAGS = {  # job -> (file, args, texts the error line must contain)
                                        ["a replay buffer of 1,000,000,000 transitions needs 7,",
                                         "largest --buffer-size"]),
 }
+E2E_IN_CORE = {"dqn_atari-frame-stack"}  # the core tier's one: a numeric flag's range, refused as a user sees it
 E2E_ENVS = [("double_dqn_cartpole", "atari-pixels"), ("double_dqn_atari", "env-typo")]
 E2E_UNWRITABLE = "dueling_dqn_atari"  # the run folder is made after the envs: the ALE has loaded a game
 
@@ -268,8 +273,8 @@ SHARED_RUN = ["--total-timesteps", "40", "--learning-starts", "16", "--buffer-si
 
 
 def train(out: Path) -> dict:
-    result = run("algos/dqn_cartpole.py", *SHARED_RUN, "--output-dir", str(out), "--run-name", "r")
-    assert result.returncode == 0, result.stdout + result.stderr
+    with contextlib.redirect_stdout(io.StringIO()):
+        run_in_process("algos/dqn_cartpole.py", *SHARED_RUN, "--output-dir", str(out), "--run-name", "r")
     run_dir = out / "r"
     checkpoint = run_dir / "checkpoints" / "dqn_cartpole_20_steps.pt"
     assert checkpoint.is_file() and (run_dir / "final_model.pt").is_file() and (run_dir / "eval.csv").is_file()
@@ -278,30 +283,29 @@ def train(out: Path) -> dict:
 
 
 class Background:
-    """The subprocesses of the selected tests, ``WORKERS`` at a time: the shared run first, then the jobs that do
-    not need it, then those that do (by then it is done)."""
+    """The subprocesses of the selected tests, ``WORKERS`` at a time, after the shared run (made here, in this
+    process and thread, when a selected test needs it)."""
 
     def __init__(self, base: Path, keys: list[str], want_run: bool):
         self.base = base
         self.pool = ThreadPoolExecutor(max_workers=WORKERS)
         self.jobs: dict[str, Future] = {}
-        if want_run or any(JOBS[key][0] for key in keys):
-            self.jobs["shared-run"] = self.pool.submit(train, base / "shared-run")
-        for key in sorted(dict.fromkeys(keys), key=lambda k: JOBS[k][0]):
+        self.run = train(base / "shared-run") if want_run or any(JOBS[key][0] for key in keys) else None
+        for key in dict.fromkeys(keys):
             self.submit(key)
 
     def folder(self, key: str) -> Path:
         return self.base / key
 
     def shared_run(self) -> dict:
-        if "shared-run" not in self.jobs:  # only from the main thread: the jobs that need it make sure of it
-            self.jobs["shared-run"] = self.pool.submit(train, self.base / "shared-run")
-        return self.jobs["shared-run"].result()
+        if self.run is None:  # only from the main thread: the jobs that need it had it made before they started
+            self.run = train(self.base / "shared-run")
+        return self.run
 
     def submit(self, key: str) -> None:
         needs_run, build = JOBS[key]
-        if needs_run and "shared-run" not in self.jobs:
-            self.jobs["shared-run"] = self.pool.submit(train, self.base / "shared-run")
+        if needs_run:
+            self.shared_run()
 
         def work() -> subprocess.CompletedProcess:
             folder = self.folder(key)
@@ -361,10 +365,23 @@ def test_algo_flushes_denormals_then_parses_before_anything_else(main, monkeypat
     assert calls[:2] == [("flush", True), ("parse", "Args")]  # (then the test helper resets the flush)
 
 
-@pytest.mark.parametrize("path", SCRIPTS_WITH_ARGS)
-def test_every_numeric_flag_has_a_range_and_refuses_values_outside_it(monkeypatch: pytest.MonkeyPatch, path: str):
+# Typing each value outside a range costs a parse (tyro, ~10 ms) per value, ~40 per file: each family's DQN file
+# and the scripts are checked typed in the core tier, every file in the slow tier. In the core tier the other files'
+# values are set on their Args and given to check_args, the check that parse_args ends with.
+TYPED_IN_CORE = {f"algos/{name}.py" for name in ("dqn_cartpole", "dqn_atari", "dqn_vizdoom", "dqn_crafter",
+                                                 "dqn_minatar", "dqn_minigrid", "dqn_pokemon_red",
+                                                 "q_learning_gridworld")} | {"scripts/render.py", "scripts/evaluate.py"}
+RANGE_CASES = [case for path in SCRIPTS_WITH_ARGS for case in (
+    [pytest.param(path, True, id=f"{path}-typed", marks=() if path in TYPED_IN_CORE else pytest.mark.slow)]
+    + ([] if path in TYPED_IN_CORE else [pytest.param(path, False, id=f"{path}-checked")]))]
+
+
+@pytest.mark.parametrize(("path", "typed"), RANGE_CASES)
+def test_every_numeric_flag_has_a_range_and_refuses_values_outside_it(monkeypatch: pytest.MonkeyPatch, path: str,
+                                                                      typed: bool):
     """One table per file, from its own Args: each numeric flag's range (``within``) holds its default, --help
-    shows it, and each value just outside it is one line naming the flag and the range."""
+    shows it, and each value just outside it is one line naming the flag and the range (typed on the command line,
+    or set on the defaults and checked by check_args)."""
     cls = args_class(path)
     monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # parse_args installs its hook; undo it afterwards
     ranges = numeric_fields(cls)
@@ -384,7 +401,10 @@ def test_every_numeric_flag_has_a_range_and_refuses_values_outside_it(monkeypatc
         for value in out_of_range(valid, kinds[name] is int):
             monkeypatch.setattr(sys, "argv", [path, *REQUIRED.get(path, []), flag(name), value])
             try:
-                parse_args(cls)
+                if typed:
+                    parse_args(cls)
+                else:
+                    check_args(dataclasses.replace(defaults, **{name: kinds[name](value)}))
                 failures.append(f"{flag(name)} {value} was accepted")
             except UsageError as refused:
                 if one_line(refused) != f"{flag(name)} must be {valid.text}, got {value}":
@@ -567,8 +587,8 @@ def test_plot_curves_return_range_must_be_ordered(main, shared: dict, tmp_path: 
 
 # -- end to end: the background subprocesses (last: they have run meanwhile) ----------------------------------------
 
-@pytest.mark.slow
-@pytest.mark.parametrize("job", list(E2E_FLAGS))
+@pytest.mark.parametrize("job", [pytest.param(job, marks=() if job in E2E_IN_CORE else pytest.mark.slow)
+                                 for job in E2E_FLAGS])
 def test_e2e_bad_flag(background: Background, job: str):
     assert_mentions(error_line(background.result(job)), *E2E_FLAGS[job][2])
     assert_empty_or_absent(background.folder(job) / "out")

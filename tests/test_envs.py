@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import importlib.util
+import json
 import pkgutil
 import subprocess
 import sys
@@ -60,7 +61,16 @@ def layers(env: gym.Env) -> list[type]:
     return [type(layer) for layer in wrapper_chain(env)]
 
 
-@pytest.mark.parametrize("name", [pytest.param(name, marks=MARKS.get(name, ())) for name in BUILDERS])
+# check_env loads the game ~20 times (~0.1 s each): the variant with Atari's options off is checked in the slow tier
+CHECKED_SLOW = {"atari-no-life-loss-no-clip"}
+
+
+def check_env_marks(name: str) -> list[pytest.MarkDecorator]:
+    marks = MARKS.get(name, [])
+    return [*(marks if isinstance(marks, list) else [marks]), *([pytest.mark.slow] if name in CHECKED_SLOW else [])]
+
+
+@pytest.mark.parametrize("name", [pytest.param(name, marks=check_env_marks(name)) for name in BUILDERS])
 def test_gymnasium_check_env_passes(name):
     env = BUILDERS[name]()
     with warnings.catch_warnings(record=True) as caught:
@@ -89,19 +99,10 @@ def test_spec_rebuilds_the_same_chain_and_vector_envs(name):
     vector.close()
 
 
-@pytest.mark.parametrize(("script", "foreign"), [
-    ("algos/dqn_cartpole.py", ("ale_py", "cv2", "dqn_core.envs.atari", "vizdoom", "dqn_core.envs.vizdoom")),
-    ("algos/dqn_vizdoom.py", ("ale_py", "dqn_core.envs.atari")),
-])
-def test_a_family_never_loads_another_familys_stack(script, foreign):
-    code = ("import importlib.util, sys; sys.path.insert(0, 'algos');"
-            "import dqn_core.envs, dqn_core.evaluation, dqn_core.experiment, dqn_core.replay.buffers, dqn_core.run;"
-            f"spec = importlib.util.spec_from_file_location('m', {script!r});"
-            "module = sys.modules['m'] = importlib.util.module_from_spec(spec); spec.loader.exec_module(module);"
-            f"bad = [m for m in {foreign!r} if m in sys.modules];"
-            "print(bad); sys.exit(bool(bad))")
-    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
+FOREIGN = {  # a training file -> what loading it must not load: another family's module or engine
+    "algos/dqn_cartpole.py": ["ale_py", "cv2", "dqn_core.envs.atari", "vizdoom", "dqn_core.envs.vizdoom"],
+    "algos/dqn_vizdoom.py": ["ale_py", "dqn_core.envs.atari"],
+}
 
 
 def family_modules() -> list[str]:
@@ -112,19 +113,32 @@ def family_modules() -> list[str]:
     return sorted(mine + [family.engine for family in families() if family.engine])
 
 
-def test_the_harness_and_the_scripts_import_no_env_family():
-    """Every module of dqn_core outside dqn_core/envs/ and every script reaches the families only through the
-    registry, when it needs one (``family_for``, ``families()``): importing them all loads no family and no engine."""
+@pytest.fixture(scope="module")
+def loaded() -> dict[str, list[str]]:
+    """What each training file of ``FOREIGN`` loads of its list, and what importing every module of dqn_core outside
+    dqn_core/envs/ and every script loads of ``family_modules()``: one interpreter, a fork of it per probe
+    (tests/import_probe.py), each from the harness's base modules."""
     harness = [m.name for m in pkgutil.walk_packages(dqn_core.__path__, "dqn_core.")
                if not m.name.startswith("dqn_core.envs.")]
     scripts = sorted(p.stem for p in (ROOT / "scripts").glob("*.py"))
     assert "dqn_core.run" in harness and "list_envs" in scripts
-    code = ("import importlib, sys; sys.path.insert(0, 'scripts');"
-            f"[importlib.import_module(m) for m in {harness + scripts!r}];"
-            f"bad = [m for m in {family_modules()!r} if m in sys.modules];"
-            "print(bad); sys.exit(bool(bad))")
-    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    probes = {"harness": [harness + scripts, family_modules()],
+              **{script: [[script], foreign] for script, foreign in FOREIGN.items()}}
+    result = subprocess.run([sys.executable, "-m", "tests.import_probe", json.dumps(list(probes.values()))], cwd=ROOT,
+                            capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+    return dict(zip(probes, json.loads(result.stdout.splitlines()[-1]), strict=True))
+
+
+@pytest.mark.parametrize("script", list(FOREIGN))
+def test_a_family_never_loads_another_familys_stack(loaded, script):
+    assert loaded[script] == [], loaded[script]
+
+
+def test_the_harness_and_the_scripts_import_no_env_family(loaded):
+    """Every module of dqn_core outside dqn_core/envs/ and every script reaches the families only through the
+    registry, when it needs one (``family_for``, ``families()``): importing them all loads no family and no engine."""
+    assert loaded["harness"] == [], loaded["harness"]
 
 
 @pytest.mark.parametrize(("env_id", "pixels", "family"), [

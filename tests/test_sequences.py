@@ -8,6 +8,8 @@ window can be traced back to the stream.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 import torch
@@ -145,23 +147,29 @@ def test_chunks_are_drawn_uniformly_and_train_exactly_their_steps(capacity, leng
     for step in stored:
         chunks.setdefault((step["episode"], step["k"] // length), []).append(step)
     chunks = {key: steps for key, steps in chunks.items() if steps[0]["k"] % length == 0}  # its first step stored
+    by_obs = {s["obs"]: s for s in stored}
+    windows = {}  # chunk -> the naive window ending at its last stored step, trained only on the chunk's steps
+    for key, steps in chunks.items():
+        expected = naive_window(naive, steps[-1], length, burn_in, 0.9)
+        expected.pop("first_id")
+        ks = np.array([by_obs[i]["k"] if i in by_obs else -1 for i in map(decode, expected["obs"][:-1])])
+        expected["mask"] = expected["mask"] * (ks >= steps[0]["k"])
+        assert expected["mask"].sum() == len(steps)  # the chunk's steps, each once
+        windows[key] = expected
     draws = 200 * len(chunks)
     batch = buffer.sample(draws)
-    by_obs = {s["obs"]: s for s in stored}
-    seen: dict[tuple[int, int], int] = {}
+    ids = batch.obs[:, :, 0].numpy().astype(np.int64) + (batch.obs[:, :, 1].numpy().astype(np.int64) << 8) + (
+        batch.obs[:, :, 2].numpy().astype(np.int64) << 16)  # decode() of every observation of every row
+    drawn = []
     for row in range(draws):
-        last = by_obs[decode(batch.obs[row, buffer.window - 1].numpy())]
+        last = by_obs[int(ids[row, buffer.window - 1])]
         key = (last["episode"], last["k"] // length)
         assert key in chunks and last is chunks[key][-1]
-        expected = naive_window(naive, last, length, burn_in, 0.9)
-        expected.pop("first_id")
-        trained_from = chunks[key][0]["k"]
-        ks = np.array([by_obs[i]["k"] if i in by_obs else -1 for i in map(decode, batch.obs[row, :-1].numpy())])
-        expected["mask"] = expected["mask"] * (ks >= trained_from)
-        for name, value in expected.items():
-            np.testing.assert_array_equal(getattr(batch, name)[row].numpy(), value, err_msg=name)
-        assert expected["mask"].sum() == len(chunks[key])  # the chunk's steps, each once
-        seen[key] = seen.get(key, 0) + 1
+        drawn.append(key)
+    for name in windows[drawn[0]]:  # every row, at once: the window of the chunk its last step belongs to
+        np.testing.assert_array_equal(getattr(batch, name).numpy(), np.stack([windows[key][name] for key in drawn]),
+                                      err_msg=name)
+    seen = Counter(drawn)
     assert set(seen) == set(chunks)
     assert max(seen.values()) < 2.5 * min(seen.values())  # uniform over chunks: 200 expected each
 

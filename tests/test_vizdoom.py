@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dqn_core.checkpoint import load_checkpoint
+from dqn_core.envs import family_for
 from dqn_core.envs.common import wrapper_chain
 from dqn_core.envs.vizdoom import ButtonActions, DoomScreen, list_vizdoom_env_ids, make_vizdoom_env
 from dqn_core.errors import UsageError
@@ -60,6 +61,7 @@ def test_action_set_is_chosen_buttons_not_all_combinations():
 
 
 def test_timeout_is_a_truncation_and_keeps_the_last_screen():
+    family_for("VizdoomBasic-v1", pixels=True).register()  # the family registers the engine's ids (run alone too)
     raw = gym.make("VizdoomBasic-v1", frame_skip=4, max_buttons_pressed=0, screen_resolution="RES_160X120")
     steps, terminated, truncated, _, obs = play(raw, lambda i: np.array([i % 2, 1 - i % 2, 0], dtype=np.int8))
     assert (steps, terminated, truncated) == (75, True, True)  # the engine sets both at its 300-tic timeout
