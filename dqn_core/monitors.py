@@ -215,7 +215,7 @@ class DeadUnits:
     name = "dead_units"
     nonfinite_means = "the layer's output on the probe batch holds NaN or inf"
 
-    def __init__(self, network: nn.Module, buffer: Any, probe_size: int = 256, threshold: float = 0.9,
+    def __init__(self, network: nn.Module, buffer: Any, probe_size: int = 128, threshold: float = 0.9,
                  seed: int = 0):
         if getattr(network, "recurrent", False):
             raise TypeError("dead_units reads feed-forward networks; this one is recurrent")
