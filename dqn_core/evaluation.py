@@ -58,7 +58,9 @@ def _one(obs: np.ndarray, device: torch.device) -> torch.Tensor:
 
 
 def greedy_action(q_network: torch.nn.Module, obs: np.ndarray, device: torch.device) -> int:
-    with torch.no_grad():
+    # inference mode, not just no_grad: no version counters or view tracking (a little faster for one frame stack,
+    # experiments/results/step_choices_avx512.json); the Q-values never reach autograd, only their argmax leaves
+    with torch.inference_mode():
         q_values = q_network(_one(obs, device))
     return int(q_values.argmax(dim=1).item())
 

@@ -145,10 +145,10 @@ _WORDS = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # C uint8 channels of
 
 
 def _channels_last_float(obs: torch.Tensor) -> torch.Tensor:
-    """``obs`` (B, C, H, W) as float32 in NHWC memory order, the same values. Copying across the channel axis
-    directly is slow for uint8 with a few channels (0.9 ms for a batch of 32 frame stacks here, against 0.1 ms
-    for an NCHW copy): for C = 2, 4 or 8 the C bytes of a pixel are first packed into one integer with shifts
-    (whole-plane operations), which laid out in memory are the pixel's NHWC bytes; then one NHWC float copy."""
+    """``obs`` (B, C, H, W) as float32 in NHWC memory order, the same values. torch's copy across the channel axis
+    is slow for uint8 with a few channels, so for C = 2, 4 or 8 the C bytes of a pixel are first packed into one
+    integer with shifts (whole-plane operations), which laid out in memory are the pixel's NHWC bytes; then one
+    plain float copy. The update in this layout: experiments/results/step_choices_avx512.json."""
     batch, channels, height, width = obs.shape
     word = _WORDS.get(channels)
     if obs.dtype != torch.uint8 or word is None or sys.byteorder != "little" or not obs.is_contiguous():
@@ -260,7 +260,9 @@ class MinAtarCNN(nn.Module):
 
 # -- Rainbow's networks -----------------------------------------------------------------------------------------------
 
-NOISY_WEIGHT_ROWS = 8  # from this many input rows on, NoisyLinear builds its noisy weight (the same numbers)
+# From this many input rows on, NoisyLinear builds its noisy weight: one product instead of two, faster with a
+# backward pass from 16 rows on for data-efficient Rainbow's layers (experiments/results/step_choices_avx512.json)
+NOISY_WEIGHT_ROWS = 16
 
 
 class NoisyLinear(nn.Module):
