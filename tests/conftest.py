@@ -15,16 +15,13 @@ from tests.helpers import TINY, run_in_process
 # One torch thread: the suite's tensors are small, and with two threads on a busy 2-core machine each small op
 # waits for the other thread (nn.LSTM over 4 x 12 steps, at load average 3: ~90 ms with two threads, ~0.2 ms with
 # one). The subprocesses (tests/helpers.py ``run``) keep torch's default.
-DEFAULT_THREADS = torch.get_num_threads()
 torch.set_num_threads(1)  # from the start: module and session fixtures are made outside the autouse fixture below
-# tests/fixtures/make_update_reference.py recorded its bit-for-bit reference with torch's default thread count
-# (make_old_networks.py pins one thread): its test runs with that count.
-WITH_DEFAULT_THREADS = {"test_one_learning_step_computes_what_the_commit_before_the_faster_step_did"}
+# (tests/fixtures/make_old_networks.py and make_update_reference.py record their references with one thread too)
 
 
 @pytest.fixture(autouse=True)
-def _one_torch_thread(request):
-    torch.set_num_threads(DEFAULT_THREADS if request.node.originalname in WITH_DEFAULT_THREADS else 1)
+def _one_torch_thread():
+    torch.set_num_threads(1)
     yield
     torch.set_num_threads(1)
 

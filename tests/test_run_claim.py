@@ -138,7 +138,11 @@ def test_two_runs_started_at_once_in_one_folder_one_runs_the_other_is_refused(tm
     assert codes == [0, 2], {seed: err[-2000:] for seed, (_, _, err) in results.items()}
     winner = next(seed for seed, (p, _, _) in results.items() if p.returncode == 0)
     loser_process, loser_out, loser_err = results[3 - winner]
-    assert loser_err.splitlines() == ["error: " + in_use(folder, processes[winner].pid)]
+    # refused in one line: while the winner runs (its lock), or, if the winner was done before the loser got there
+    # (the loser's imports took longer on a loaded machine), because the folder already holds a run
+    holds = (f"{folder} already holds a run; choose another --run-name, or continue it with --resume "
+             "<its latest checkpoint>")
+    assert loser_err.splitlines() in (["error: " + in_use(folder, processes[winner].pid)], ["error: " + holds])
     assert "run folder" not in loser_out
     # the folder holds the winner's run only
     assert json.loads((folder / "config.json").read_text())["seed"] == winner

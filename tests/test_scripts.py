@@ -171,12 +171,13 @@ def test_learning_cpu_measures_the_learning_phase_of_any_training_file(tmp_path)
     # the second variant names a checkout folder (here this one again): same code and seed, so the same weights
     done = run("benchmarks/learning_cpu.py", "--variant", "cartpole: algos/dqn_cartpole.py --train-frequency 1",
                f"again@{ROOT}: algos/dqn_cartpole.py --train-frequency 1", "--learning-starts", "200",
-               "--learning-steps", "300", "--repeats", "1", "--name", "t", "--output-dir", str(tmp_path), timeout=400)
+               "--learning-steps", "3000", "--repeats", "1", "--name", "t", "--output-dir", str(tmp_path), timeout=400)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads((tmp_path / "t.json").read_text())
     (row,) = result["runs"]["cartpole"]
     cpu_s = row["learning_cpu_s"]  # written to 0.01 s, so the rate it implies has a rounding band
-    assert cpu_s > 0.005 and 300 / (cpu_s + 0.005) - 0.05 <= row["learning_sps_cpu"] <= 300 / (cpu_s - 0.005) + 0.05
+    # 3,000 learning steps: seconds of CPU, more than a run's start-up varies by, so the difference is positive
+    assert cpu_s > 0.005 and 3000 / (cpu_s + 0.005) - 0.05 <= row["learning_sps_cpu"] <= 3000 / (cpu_s - 0.005) + 0.05
     assert result["summary"]["cartpole"]["command"] == "algos/dqn_cartpole.py --train-frequency 1"
     assert result["summary"]["again"]["tree"] == str(ROOT)
     assert result["runs"]["again"][0]["weights_sha256"] == row["weights_sha256"]
