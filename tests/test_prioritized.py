@@ -151,6 +151,46 @@ def test_weights_follow_the_formula():
     np.testing.assert_allclose(uniform.sample(32, beta=1.0).weights.numpy(), 1.0, rtol=1e-6)
 
 
+@pytest.mark.parametrize("weights, expected", [
+    ("buffer-min", [2 ** -0.5, 0.5, 8 ** -0.5]),  # (p_i / p_min)^-beta, p_min = 1 is the buffer's, not in the batch
+    ("batch-max", [1.0, 2 ** -0.5, 0.5]),  # (p_i / 2)^-beta: the batch's rarest transition gets weight 1
+])
+def test_weights_by_hand(monkeypatch, weights, expected):
+    buffer = PrioritizedReplayBuffer(4, (3,), alpha=0.5, eps=1e-12, weights=weights, seed=7)
+    for transition in vector_stream(np.random.default_rng(0), 4, 1000.0):
+        buffer.add(*transition)
+    buffer.update_priorities(np.arange(4), np.array([1.0, 4.0, 16.0, 64.0]))  # priorities 1, 2, 4, 8
+    monkeypatch.setattr(buffer.tree, "stratified", lambda n, rng: np.array([1, 2, 3]))  # this draw, by hand
+    np.testing.assert_allclose(buffer.sample(3, beta=0.5).weights.numpy(), expected, rtol=1e-6)
+
+
+def test_batch_max_weights_are_dopamines():
+    """alpha = beta = 0.5 and batch-max: Dopamine's 1 / sqrt(P(i) + 1e-10), divided by the batch's largest."""
+    buffer = PrioritizedReplayBuffer(200, (3,), alpha=0.5, weights="batch-max", seed=3)
+    for transition in vector_stream(np.random.default_rng(0), 200, 1000.0):
+        buffer.add(*transition)
+    buffer.update_priorities(np.arange(200), np.random.default_rng(4).exponential(size=200) ** 3)
+    for _ in range(20):
+        batch = buffer.sample(32, beta=0.5)
+        probs = buffer.tree.leaves[batch.indices] / buffer.tree.leaves.sum()
+        dopamine = 1.0 / np.sqrt(probs + 1e-10)
+        np.testing.assert_allclose(batch.weights.numpy(), dopamine / dopamine.max(), rtol=1e-4)
+    with pytest.raises(ValueError, match="weights must be one of buffer-min, batch-max"):
+        PrioritizedReplayBuffer(8, (3,), weights="batch")
+
+
+def test_a_non_finite_td_error_keeps_the_old_priority():
+    """A diverging update must reach the run's divergence check (one line), not stop in the sum tree."""
+    buffer = filled(10)
+    buffer.update_priorities(np.arange(10), np.ones(10))
+    before = buffer.tree.leaves.copy()
+    buffer.update_priorities(np.array([2, 3, 4]), np.array([np.nan, np.inf, 3.0]))
+    expected = before.copy()
+    expected[4] = (3.0 + 1e-6) ** 0.6
+    np.testing.assert_allclose(buffer.tree.leaves, expected)
+    assert buffer.max_priority == expected[4]
+
+
 def test_stratified_sampling_covers_the_segments():
     buffer = filled(50, alpha=0.0)
     indices = buffer.sample(50, beta=0.4).indices  # equal priorities, one draw per segment: every slot once

@@ -15,11 +15,13 @@ Guarantees:
   rebuild (its frames overwritten, or its slot reused) is cleared to 0 and is never sampled.
 - ``sample`` is stratified: the total priority is cut into ``batch_size`` equal segments and one
   value is drawn uniformly in each, so P(i) = p_i^alpha / sum_k p_k^alpha.
-- ``batch.weights`` are the importance-sampling weights ``(N * P(i))^-beta`` divided by their
-  largest possible value over the whole buffer, ``(N * P_min)^-beta``, so they only scale updates
-  down; N is the number of sampleable transitions.
+- ``batch.weights`` are the importance-sampling weights ``(N * P(i))^-beta`` (N: the sampleable
+  transitions) divided by their largest value, so that they only scale updates down: the largest
+  possible over the whole buffer, ``(N * P_min)^-beta`` (``weights="buffer-min"``, Schaul et al.
+  2016, Algorithm 1), or the largest in the batch (``weights="batch-max"``, as Dopamine's Rainbow
+  agents do), so that the batch's rarest transition has weight 1.
 - ``update_priorities(indices, td_errors)`` sets ``p = (|td_error| + eps)^alpha`` for the slots
-  that can be sampled now. Call it before the next ``add``, as the training loop does: a slot is a
+  that can be sampled now (a non-finite TD error leaves its slot as it was). Call it before the next ``add``, as the training loop does: a slot is a
   place in the ring, and a later transition may take it.
 - The tree and the largest priority are part of ``state_dict()``: exact resume still holds.
 
@@ -36,6 +38,9 @@ from dqn_core.replay.buffers import Batch, FrameReplayBuffer, ReplayBuffer
 from dqn_core.replay.sum_tree import SumTree
 
 
+WEIGHT_NORMS = ("buffer-min", "batch-max")  # what the importance-sampling weights are divided by
+
+
 class _Prioritized:
     """The priority layer: a sum tree indexed like the buffer's slots. Mixed in before a buffer class."""
 
@@ -44,11 +49,13 @@ class _Prioritized:
     size: int
     rng: np.random.Generator
 
-    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, **kwargs: Any):
+    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, weights: str = "buffer-min", **kwargs: Any):
         super().__init__(*args, **kwargs)
         if alpha < 0 or eps <= 0:
             raise ValueError(f"prioritized replay needs alpha >= 0 and eps > 0, got {alpha} and {eps}")
-        self.alpha, self.eps = float(alpha), float(eps)
+        if weights not in WEIGHT_NORMS:
+            raise ValueError(f"weights must be one of {', '.join(WEIGHT_NORMS)}, got {weights!r}")
+        self.alpha, self.eps, self.weight_norm = float(alpha), float(eps), weights
         self.tree = SumTree(self.capacity)
         self.max_priority = 1.0
         self.added = 0  # transitions ever added: the one numbered s lives in slot s % capacity
@@ -90,8 +97,12 @@ class _Prioritized:
         self.check_batch_size(batch_size)  # type: ignore[attr-defined]
         indices = self.tree.stratified(batch_size, self.rng)
         self._sampled_at = self.added
-        # (N * P(i))^-beta / (N * P_min)^-beta, with P(i) = p_i / total: N and the total cancel out.
-        weights = ((self.tree.leaves[indices] / self.tree.min) ** -beta).astype(np.float32)
+        # (N * P(i))^-beta / (N * P_ref)^-beta, with P(i) = p_i / total: N and the total cancel out. P_ref is the
+        # buffer's smallest P (Schaul et al. 2016, Algorithm 1, line 10) or the batch's (Dopamine,
+        # jax/agents/full_rainbow/full_rainbow_agent.py: loss_weights /= jnp.max(loss_weights)).
+        priorities = self.tree.leaves[indices]
+        smallest = self.tree.min if self.weight_norm == "buffer-min" else priorities.min()
+        weights = ((priorities / smallest) ** -beta).astype(np.float32)
         self.last_weights = weights
         return self.get(indices, weights)  # type: ignore[attr-defined]
 
@@ -99,6 +110,8 @@ class _Prioritized:
         if hasattr(td_errors, "detach"):  # a torch tensor, on any device
             td_errors = td_errors.detach().float().cpu().numpy()
         priorities = (np.abs(td_errors).astype(np.float64) + self.eps) ** self.alpha
+        finite = np.isfinite(priorities)  # a NaN or inf TD error keeps its slot's old priority: the run's divergence
+        indices, priorities = indices[finite], priorities[finite]  # check (dqn_core.experiment) names the cause
         if self._sampled_at != self.added:  # transitions came in since the batch was drawn: skip the slots they took
             first, end = self._sampleable_range()
             keep = (indices - first) % self.capacity < end - first  # the slot's transition can be sampled now
