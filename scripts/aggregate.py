@@ -74,6 +74,9 @@ class Args:
     """training episodes averaged per point for --metric train_return, >= 1"""
     columns: list[str] | None = None
     """groups in the order of the by-env table's columns (None: every group, sorted); others are left out of it"""
+    at_step: int | None = None
+    """score every run at its evaluation at this step, >= 1 (a run counts once its eval.csv reaches it, finished
+    or not; later evaluations are left out); None: finished runs, each at its last evaluation"""
     normalize: str | None = None
     """JSON of per-env random, human and reference-agent scores: adds human-normalized scores and the IQM,
     optimality gap and performance profile across envs (rliable)"""
@@ -97,15 +100,18 @@ def windowed(steps: np.ndarray, returns: np.ndarray, at: np.ndarray, window: int
     return np.array([returns[max(0, end - window):end].mean() if end else np.nan for end in ends])
 
 
-def finished(folder: Path, config: dict) -> bool:
-    if (folder / "final_model.pt").is_file():
+def finished(folder: Path, config: dict, at_step: int | None = None) -> bool:
+    """Whether the run counts: it reached ``at_step`` if given, else its ``total_timesteps`` (or saved its model)."""
+    if at_step is None and (folder / "final_model.pt").is_file():
         return True
     with (folder / "eval.csv").open() as f:
         steps = [int(r["step"]) for r in csv.DictReader(f) if r.get("step")]
-    return "total_timesteps" in config and bool(steps) and max(steps) >= int(config["total_timesteps"])
+    goal = at_step if at_step is not None else int(config.get("total_timesteps", -1))
+    return bool(steps) and goal >= 0 and max(steps) >= goal
 
 
-def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) -> list[dict]:
+def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100,
+              at_step: int | None = None) -> list[dict]:
     runs, unfinished = [], 0
     table = "eval_extras.csv" if metric not in ("mean_return", "train_return") else "eval.csv"
     column = "mean_return" if metric == "train_return" else metric
@@ -115,13 +121,14 @@ def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) 
             if not (config.parent / "eval.csv").is_file():
                 continue
             settings = json.loads(config.read_text())
-            if not finished(config.parent, settings):
+            if not finished(config.parent, settings, at_step):
                 unfinished += 1
                 continue
             rows = []
             if eval_csv.is_file():
                 with eval_csv.open() as f:
-                    rows = [r for r in csv.DictReader(f) if r.get(column)]
+                    rows = [r for r in csv.DictReader(f)
+                            if r.get(column) and (at_step is None or int(r["step"]) <= at_step)]
             if rows:
                 steps = np.array([int(r["step"]) for r in rows])
                 values = np.array([float(r[column]) for r in rows])
@@ -130,7 +137,9 @@ def find_runs(paths: list[str], metric: str = "mean_return", window: int = 100) 
                 runs.append({"folder": config.parent, "config": settings,
                              "steps": steps, "returns": values})
     if unfinished:
-        print(f"left out {unfinished} unfinished run(s) (no final_model.pt, no evaluation at total_timesteps)")
+        goal = f"step {at_step}" if at_step is not None else "total_timesteps"
+        print(f"left out {unfinished} unfinished run(s) (no evaluation at {goal}"
+              f"{'' if at_step is not None else ', no final_model.pt'})")
     if not runs:
         raise UsageError(f"no finished run folders with {metric} in {table} under {', '.join(paths)}")
     return runs
@@ -317,13 +326,15 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     if args.resamples < 100:
         raise UsageError(f"--resamples must be >= 100, got {args.resamples}")
+    if args.at_step is not None and args.at_step < 1:
+        raise UsageError(f"--at-step must be >= 1, got {args.at_step}")
     rng = np.random.default_rng(0)
     if args.window < 1:
         raise UsageError(f"--window must be >= 1, got {args.window}")
     refs = load_references(args.normalize) if args.normalize else None
     if refs is not None:
         rliable_modules()
-    groups = group_runs(find_runs(args.paths, args.metric, args.window))
+    groups = group_runs(find_runs(args.paths, args.metric, args.window, args.at_step))
     if refs is not None:
         envs_to_normalize(groups, refs)
     rows = []

@@ -230,6 +230,27 @@ def test_aggregate_reads_an_episode_extra_and_leaves_out_unfinished_runs(tmp_pat
     assert missing.returncode == 2 and "no finished run folders with crafter_score" in missing.stderr
 
 
+def test_aggregate_at_a_step_scores_runs_there_finished_or_not(tmp_path):
+    """--at-step 40: runs cut at 40 of 100 steps count, each scored by its evaluation at 40; a run cut at 20 does not."""
+    import json
+
+    for seed, evals in ((1, "20,1.0\n40,3.0\n60,9.0\n"), (2, "20,2.0\n40,5.0\n"), (3, "20,7.0\n")):
+        folder = tmp_path / f"run{seed}"
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"exp_name": "dqn_atari", "env_id": "PongNoFrameskip-v4",
+                                                        "seed": seed, "total_timesteps": 100}))
+        (folder / "eval.csv").write_text("step,mean_return\n" + evals)
+    done = run("scripts/aggregate.py", str(tmp_path), "--at-step", "40", "--output", str(tmp_path / "agg" / "t"),
+               timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "left out 1 unfinished run(s) (no evaluation at step 40)" in done.stdout
+    assert "| PongNoFrameskip-v4 | dqn_atari | 2 | 40 | 4.00 +- 1.00 |" in done.stdout
+    unfinished = run("scripts/aggregate.py", str(tmp_path), "--output", str(tmp_path / "agg" / "u"), timeout=120)
+    assert unfinished.returncode == 2 and "no finished run folders" in unfinished.stderr
+    bad = run("scripts/aggregate.py", str(tmp_path), "--at-step", "0", timeout=120)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].endswith("--at-step must be >= 1, got 0")
+
+
 def test_aggregate_averages_the_last_training_episodes_before_each_evaluation(tmp_path):
     import json
 
