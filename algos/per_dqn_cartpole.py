@@ -71,7 +71,11 @@ class Args:
     per_alpha: within(float, 0, 1) = 0.6
     """priority exponent: P(i) ~ (|TD error| + eps)^alpha (0: uniform sampling)"""
     per_beta0: within(float, 0, 1) = 0.4
-    """importance-sampling exponent at the start, raised linearly to 1 by the end of training"""
+    """importance-sampling exponent at the start, moved linearly to --per-beta-end by the end of training"""
+    per_beta_end: within(float, 0, 1) = 1.0
+    """importance-sampling exponent at the end of training (the PER paper's 1; Dopamine's 0.5 = --per-beta0)"""
+    per_weights: Literal["batch-max", "buffer-min"] = "batch-max"
+    """importance weights divided by the batch's largest (Dopamine's, CleanRL's) or the buffer's largest possible one"""
     per_eps: within(float, 0, above=True) = 1e-6
     """added to |TD error| so that no transition's priority is 0"""
     loss: Literal["mse", "huber"] = "mse"
@@ -111,7 +115,7 @@ if __name__ == "__main__":
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
     rb = PrioritizedReplayBuffer(args.buffer_size, (obs_dim,), gamma=args.gamma, alpha=args.per_alpha, eps=args.per_eps,
-                                 device=device, seed=args.seed)
+                                 weights=args.per_weights, device=device, seed=args.seed)
 
     # What a checkpoint holds; a variant with more state (a schedule, a priority tree) adds one entry.
     checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
@@ -142,7 +146,7 @@ if __name__ == "__main__":
         # train: one TD step every train_frequency env steps
         if global_step >= learning_starts:
             if global_step % args.train_frequency == 0:
-                beta = linear_schedule(args.per_beta0, 1.0, args.total_timesteps, global_step)
+                beta = linear_schedule(args.per_beta0, args.per_beta_end, args.total_timesteps, global_step)
                 data = rb.sample(args.batch_size, beta)
                 with bf16_autocast(device, args.bf16):
                     with torch.no_grad():  # the target is a fixed number: no gradient flows into it

@@ -78,9 +78,9 @@ class Args:
     per_beta0: within(float, 0, 1) = 0.4
     """importance-sampling exponent at the start, moved linearly to --per-beta-end by the end of training"""
     per_beta_end: within(float, 0, 1) = 1.0
-    """importance-sampling exponent at the end of training (the paper's 1; Dopamine's 0.5 = --per-beta0)"""
-    per_weights: Literal["buffer-min", "batch-max"] = "buffer-min"
-    """importance weights divided by the buffer's largest possible one (the PER paper's) or the batch's (Dopamine's)"""
+    """importance-sampling exponent at the end of training (the PER paper's 1; Dopamine's 0.5 = --per-beta0)"""
+    per_weights: Literal["batch-max", "buffer-min"] = "batch-max"
+    """importance weights divided by the batch's largest (Dopamine's, CleanRL's) or the buffer's largest possible one"""
     per_eps: within(float, 0, above=True) = 1e-6
     """added to each priority so that none is 0"""
     atoms: within(int, 2, 1001) = 51

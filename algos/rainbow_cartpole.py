@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -74,7 +75,11 @@ class Args:
     per_alpha: within(float, 0, 1) = 0.5
     """priority exponent: P(i) ~ p_i^alpha, p = the transition's cross-entropy loss + eps"""
     per_beta0: within(float, 0, 1) = 0.4
-    """importance-sampling exponent at the start, raised linearly to 1 by the end of training"""
+    """importance-sampling exponent at the start, moved linearly to --per-beta-end by the end of training"""
+    per_beta_end: within(float, 0, 1) = 1.0
+    """importance-sampling exponent at the end of training (the PER paper's 1; Dopamine's 0.5 = --per-beta0)"""
+    per_weights: Literal["batch-max", "buffer-min"] = "batch-max"
+    """importance weights divided by the batch's largest (Dopamine's, CleanRL's) or the buffer's largest possible one"""
     per_eps: within(float, 0, above=True) = 1e-6
     """added to each priority so that none is 0"""
     atoms: within(int, 2, 1001) = 51
@@ -127,7 +132,8 @@ if __name__ == "__main__":
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
     rb = PrioritizedReplayBuffer(args.buffer_size, (obs_dim,), gamma=args.gamma, n_step=args.n_step,
-                                 alpha=args.per_alpha, eps=args.per_eps, device=device, seed=args.seed)
+                                 alpha=args.per_alpha, eps=args.per_eps, weights=args.per_weights, device=device,
+                                 seed=args.seed)
 
     # What a checkpoint holds; the noise of the noisy layers is part of each network's state.
     checkpoint_parts = {"q_network": q_network, "target_network": target_network, "optimizer": optimizer,
@@ -160,7 +166,7 @@ if __name__ == "__main__":
         # train: one distributional TD step every train_frequency env steps
         if global_step >= learning_starts:
             if global_step % args.train_frequency == 0:
-                beta = linear_schedule(args.per_beta0, 1.0, args.total_timesteps, global_step)
+                beta = linear_schedule(args.per_beta0, args.per_beta_end, args.total_timesteps, global_step)
                 data = rb.sample(args.batch_size, beta)  # n-step returns, prioritized
                 with bf16_autocast(device, args.bf16):
                     with torch.no_grad():  # the target is a fixed distribution: no gradient flows into it

@@ -125,7 +125,8 @@ class AdamEpsilonBound:
 class PriorityWeights:
     """``per/mean_weight``: the mean importance weight of the latest batch sampled; ``per/p_min_over_mean``:
     the smallest priority over the mean one, among the transitions that can be sampled (the tree's positive
-    leaves ``p_i^alpha``). With beta = 1 the expected weight of a batch is exactly that ratio (N * P_min)."""
+    leaves ``p_i^alpha``). With beta = 1 and weights divided by the buffer's largest (``weights="buffer-min"``)
+    the expected weight of a batch is exactly that ratio (N * P_min); divided by the batch's, it stays above."""
 
     name = "priority_weights"
     nonfinite_means = "the priorities or the batch's weights are not finite"

@@ -74,8 +74,8 @@ def test_adam_epsilon_bound_reads_nothing_before_the_first_step():
 
 # -- prioritized replay -----------------------------------------------------------------------------------------------
 
-def priority_buffer(errors, alpha=0.5):
-    buffer = PrioritizedReplayBuffer(16, (1,), alpha=alpha, eps=1e-6, seed=3)
+def priority_buffer(errors, alpha=0.5, weights="batch-max"):
+    buffer = PrioritizedReplayBuffer(16, (1,), alpha=alpha, eps=1e-6, weights=weights, seed=3)
     for i in range(len(errors)):
         buffer.add(np.array([i]), np.array([i + 1]), 0, 0.0, False, False)
     buffer.update_priorities(np.arange(len(errors)), np.array(errors))
@@ -97,9 +97,10 @@ def test_priority_weights_against_set_priorities():
 
 
 def test_mean_weight_at_beta_1_averages_to_p_min_over_mean():
-    """With beta 1 the expected weight of a draw is sum_i P(i) p_min / p_i = N p_min / sum_k p_k: the ratio."""
+    """With beta 1 and the buffer's p_min, the expected weight of a draw is sum_i P(i) p_min / p_i = N p_min / sum p:
+    the ratio. Divided by the batch's largest weight instead, every batch's mean is above it."""
     errors = np.random.default_rng(5).exponential(size=12)
-    buffer = priority_buffer(errors, alpha=0.6)
+    buffer = priority_buffer(errors, alpha=0.6, weights="buffer-min")
     monitor = PriorityWeights(buffer)
     means = []
     for _ in range(400):
@@ -108,6 +109,11 @@ def test_mean_weight_at_beta_1_averages_to_p_min_over_mean():
     p = (errors + 1e-6) ** 0.6
     assert monitor.read(0)["per/p_min_over_mean"] == pytest.approx(p.min() / p.mean(), rel=1e-9)
     assert np.mean(means) == pytest.approx(p.min() / p.mean(), rel=0.03)
+    batch_max = priority_buffer(errors, alpha=0.6)
+    monitor = PriorityWeights(batch_max)
+    for _ in range(50):
+        batch_max.sample(8, beta=1.0)
+        assert monitor.read(0)["per/mean_weight"] >= p.min() / p.mean()
 
 
 # -- dead units -------------------------------------------------------------------------------------------------------

@@ -105,8 +105,8 @@ def test_priority_is_positive_exactly_for_sampleable_transitions(capacity, stack
     priorities_track_sampleable(frames)
 
 
-def filled(capacity: int = 50, alpha: float = 0.6):
-    buffer = PrioritizedReplayBuffer(capacity, (3,), alpha=alpha, seed=7)
+def filled(capacity: int = 50, alpha: float = 0.6, weights: str = "batch-max"):
+    buffer = PrioritizedReplayBuffer(capacity, (3,), alpha=alpha, weights=weights, seed=7)
     for transition in vector_stream(np.random.default_rng(0), capacity, 1000.0):
         buffer.add(*transition)
     return buffer
@@ -136,16 +136,18 @@ def test_sampling_frequencies_follow_the_priorities():
     assert chi2 < 100, chi2
 
 
-def test_weights_follow_the_formula():
-    buffer = filled(50)
+@pytest.mark.parametrize("weights", ["batch-max", "buffer-min"])
+def test_weights_follow_the_formula(weights):
+    buffer = filled(50, weights=weights)
     errors = np.random.default_rng(2).exponential(size=50)
     buffer.update_priorities(np.arange(50), errors)
     batch = buffer.sample(40, beta=0.7)
     p = (errors + 1e-6) ** 0.6
     probability = p / p.sum()
-    expected = (50 * probability[batch.indices]) ** -0.7 / (50 * probability.min()) ** -0.7
+    smallest = probability[batch.indices].min() if weights == "batch-max" else probability.min()
+    expected = (50 * probability[batch.indices]) ** -0.7 / (50 * smallest) ** -0.7
     np.testing.assert_allclose(batch.weights.numpy(), expected, rtol=1e-5)
-    assert batch.weights.max() <= 1.0
+    assert batch.weights.max() <= 1.0 + 1e-6
     uniform = filled(50, alpha=0.0)  # alpha 0: uniform sampling, all weights 1
     uniform.update_priorities(np.arange(50), errors)
     np.testing.assert_allclose(uniform.sample(32, beta=1.0).weights.numpy(), 1.0, rtol=1e-6)
@@ -175,7 +177,7 @@ def test_batch_max_weights_are_dopamines():
         probs = buffer.tree.leaves[batch.indices] / buffer.tree.leaves.sum()
         dopamine = 1.0 / np.sqrt(probs + 1e-10)
         np.testing.assert_allclose(batch.weights.numpy(), dopamine / dopamine.max(), rtol=1e-4)
-    with pytest.raises(ValueError, match="weights must be one of buffer-min, batch-max"):
+    with pytest.raises(ValueError, match="weights must be one of batch-max, buffer-min"):
         PrioritizedReplayBuffer(8, (3,), weights="batch")
 
 

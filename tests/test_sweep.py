@@ -231,7 +231,7 @@ def test_aggregate_reads_an_episode_extra_and_leaves_out_unfinished_runs(tmp_pat
 
 
 def test_aggregate_at_a_step_scores_runs_there_finished_or_not(tmp_path):
-    """--at-step 40: runs cut at 40 of 100 steps count, each scored by its evaluation at 40; a run cut at 20 does not."""
+    """--at-step 40: runs cut at 40 of 100 steps count, each scored by its evaluation at 40; one cut at 20 does not."""
     import json
 
     for seed, evals in ((1, "20,1.0\n40,3.0\n60,9.0\n"), (2, "20,2.0\n40,5.0\n"), (3, "20,7.0\n")):

@@ -16,13 +16,14 @@ Guarantees:
 - ``sample`` is stratified: the total priority is cut into ``batch_size`` equal segments and one
   value is drawn uniformly in each, so P(i) = p_i^alpha / sum_k p_k^alpha.
 - ``batch.weights`` are the importance-sampling weights ``(N * P(i))^-beta`` (N: the sampleable
-  transitions) divided by their largest value, so that they only scale updates down: the largest
-  possible over the whole buffer, ``(N * P_min)^-beta`` (``weights="buffer-min"``, Schaul et al.
-  2016, Algorithm 1), or the largest in the batch (``weights="batch-max"``, as Dopamine's Rainbow
-  agents do), so that the batch's rarest transition has weight 1.
+  transitions) divided by their largest value, so that they only scale updates down: by default the
+  largest in the batch (``weights="batch-max"``: the batch's rarest transition has weight 1, as in
+  Dopamine's, CleanRL's and Kaixhin's Rainbow), or the largest possible over the whole buffer,
+  ``(N * P_min)^-beta`` (``weights="buffer-min"``, as OpenAI Baselines), whose batches' mean weight
+  falls with the buffer's smallest priority (docs/rainbow.md, "Importance weights").
 - ``update_priorities(indices, td_errors)`` sets ``p = (|td_error| + eps)^alpha`` for the slots
-  that can be sampled now (a non-finite TD error leaves its slot as it was). Call it before the next ``add``, as the training loop does: a slot is a
-  place in the ring, and a later transition may take it.
+  that can be sampled now; a non-finite TD error leaves its slot as it was. Call it before the next
+  ``add``, as the training loop does: a slot is a place in the ring, and a later transition may take it.
 - The tree and the largest priority are part of ``state_dict()``: exact resume still holds.
 
 At 1M transitions the tree adds 32 bytes per transition (float64 sums and minimums).
@@ -37,8 +38,7 @@ import numpy as np
 from dqn_core.replay.buffers import Batch, FrameReplayBuffer, ReplayBuffer
 from dqn_core.replay.sum_tree import SumTree
 
-
-WEIGHT_NORMS = ("buffer-min", "batch-max")  # what the importance-sampling weights are divided by
+WEIGHT_NORMS = ("batch-max", "buffer-min")  # what the importance-sampling weights are divided by
 
 
 class _Prioritized:
@@ -49,7 +49,7 @@ class _Prioritized:
     size: int
     rng: np.random.Generator
 
-    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, weights: str = "buffer-min", **kwargs: Any):
+    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, weights: str = "batch-max", **kwargs: Any):
         super().__init__(*args, **kwargs)
         if alpha < 0 or eps <= 0:
             raise ValueError(f"prioritized replay needs alpha >= 0 and eps > 0, got {alpha} and {eps}")
@@ -98,8 +98,8 @@ class _Prioritized:
         indices = self.tree.stratified(batch_size, self.rng)
         self._sampled_at = self.added
         # (N * P(i))^-beta / (N * P_ref)^-beta, with P(i) = p_i / total: N and the total cancel out. P_ref is the
-        # buffer's smallest P (Schaul et al. 2016, Algorithm 1, line 10) or the batch's (Dopamine,
-        # jax/agents/full_rainbow/full_rainbow_agent.py: loss_weights /= jnp.max(loss_weights)).
+        # batch's smallest P (Dopamine, jax/agents/full_rainbow/full_rainbow_agent.py: loss_weights /=
+        # jnp.max(loss_weights)) or the buffer's (OpenAI Baselines' PrioritizedReplayBuffer.sample).
         priorities = self.tree.leaves[indices]
         smallest = self.tree.min if self.weight_norm == "buffer-min" else priorities.min()
         weights = ((priorities / smallest) ** -beta).astype(np.float32)
