@@ -28,8 +28,9 @@ def test_dqn_solves_cartpole_with_the_quick_start_command(tmp_path):
 
 def test_rainbow_learns_cartpole_well_above_random_play_in_40k_steps(tmp_path):
     """Rainbow's whole loop (noisy dueling C51, n-step, prioritized replay) on a short budget: greedy play after
-    40k steps lasts 75 steps or more, against 22.2 for random play over 1,000 episodes (seeds 1, 2, 3 scored 144.5,
-    137.4 and 290.3 on the 2-vCPU AMD EPYC of 2026-12-18, about 25 s each)."""
+    40k steps lasts 75 steps or more, against 22.2 for random play over 1,000 episodes (seeds 1, 2, 3 scored 132.0,
+    142.6 and 128.1 with the batch-max importance weights on the 2-vCPU AVX-512 AMD EPYC of 2026-12-25; 318.2,
+    136.6 and 129.1 with the buffer-wide ones)."""
     done = run("algos/rainbow_cartpole.py", "--total-timesteps", "40000", "--eval-freq", "0", "--eval-episodes", "10",
                "--checkpoint-freq", "0", "--seed", "1", "--output-dir", str(tmp_path), "--run-name", "r", timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
