@@ -13,7 +13,7 @@
   before learning, ``--pong-steps`` timed; Rainbow with its own hyperparameters otherwise),
   ``--rounds`` interleaved rounds, the median reported.
 
-Writes ``benchmarks/results/per_nstep.json``.
+Writes ``benchmarks/results/<--name>.json`` (``per_nstep.json``).
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ from training_sps import ours  # noqa: E402
 KINDS = {
     "uniform": (FrameReplayBuffer, {}),
     "n-step 3": (FrameReplayBuffer, {"n_step": 3}),
-    "prioritized": (PrioritizedFrameReplayBuffer, {}),
+    "prioritized": (PrioritizedFrameReplayBuffer, {}),  # weights divided by the batch's largest (the default)
+    "prioritized, buffer-wide weights": (PrioritizedFrameReplayBuffer, {"weights": "buffer-min"}),
     "prioritized, n-step 3": (PrioritizedFrameReplayBuffer, {"n_step": 3}),
 }
 
@@ -60,6 +61,8 @@ class Args:
     """Pong steps before learning starts (not timed)"""
     pong_steps: int = 4_000
     """Pong learning-phase steps timed"""
+    name: str = "per_nstep"
+    """the results file: benchmarks/results/<name>.json"""
 
 
 def time_step(buffer, batch: int, repeats: int) -> float:
@@ -119,7 +122,7 @@ if __name__ == "__main__":
         print(f"\nPong learning phase, median of {args.rounds} rounds (steps/s):")
         for script, sps in medians.items():
             print(f"  {script}: {sps:.0f} ({100 * (1 - sps / base):+.1f} % slower than dqn_atari.py)")
-    out = Path(__file__).resolve().parent / "results" / "per_nstep.json"
+    out = Path(__file__).resolve().parent / "results" / f"{args.name}.json"
     out.write_text(json.dumps({"command": "python " + " ".join(sys.argv), "machine": machine(), "buffers": rows,
                                "pong_learning_phase": pong, "pong_median_sps": medians}, indent=2) + "\n")
     print(f"\nwrote {out}")

@@ -1,0 +1,129 @@
+"""One change at a time to the Atari 100k Rainbow preset, read at 40k steps (issue 60's ablation).
+
+    python experiments/rainbow_ablation.py experiments/results/rainbow_ablation --peer <cleanrl run folder>
+
+Each run folder (config.json, eval.csv, tb/) is a ``rainbow_atari.py`` run of the preset in docs/atari100k.md,
+"Commands", with ``--eval-freq 10000`` and one flag changed, stopped after its evaluation at 40k steps. For each
+run: its greedy evaluations at 10k-40k, the mean return of its last 10 training games before 40k, and the
+monitors' readings at 40k (dqn_core.monitors: mean importance weight of the latest batch, p_min / mean(p),
+the share of Adam-epsilon-bound parameters, and the layers with >= 50 % dead units on the probe). ``--peer``
+adds a CleanRL ``rainbow_atari.py`` run's training games (it has no separate evaluation). Writes
+``<folder>.json`` and ``<folder>.md`` beside the folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+PRESET = {"network": "data-efficient", "n_step": 20, "per_alpha": 0.5, "per_beta0": 0.4, "per_beta_end": 1.0,
+          "per_weights": "buffer-min", "adam_eps": 1.5e-4}
+STEP = 40_000
+GAMES = 10  # training games averaged before STEP
+
+
+@dataclass
+class Args:
+    folder: tyro.conf.Positional[str]
+    """the folder holding one run folder per (game, change)"""
+    peer: list[str] | None = None
+    """CleanRL rainbow_atari.py run folders (TensorBoard files) to add, by their training games"""
+
+
+def scalars(tb: Path) -> dict[str, list[tuple[int, float]]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tb), size_guidance={"scalars": 0})
+    events.Reload()
+    return {tag: sorted((e.step, e.value) for e in events.Scalars(tag)) for tag in events.Tags()["scalars"]}
+
+
+def at(points: list[tuple[int, float]], step: int) -> float | None:
+    """The last reading at or before ``step``."""
+    before = [value for s, value in points if s <= step]
+    return float(before[-1]) if before else None
+
+
+def last_games(points: list[tuple[int, float]], step: int) -> float | None:
+    returns = [value for s, value in points if s <= step][-GAMES:]
+    return float(np.mean(returns)) if returns else None
+
+
+def change_of(config: dict) -> str:
+    changed = [f"{key} {config.get(key)}" for key, value in PRESET.items() if config.get(key, value) != value]
+    return ", ".join(changed) or "preset"
+
+
+def one_run(folder: Path) -> dict:
+    config = json.loads((folder / "config.json").read_text())
+    with (folder / "eval.csv").open() as f:
+        evals = {int(r["step"]): float(r["mean_return"]) for r in csv.DictReader(f) if int(r["step"]) <= STEP}
+    tags = scalars(folder / "tb")
+    dead = {tag.split("/", 1)[1]: at(points, STEP) for tag, points in tags.items() if tag.startswith("dead_units/")}
+    return {"folder": folder.name, "env_id": config["env_id"], "seed": config["seed"], "change": change_of(config),
+            "eval": evals, "train_return_last_10": last_games(tags.get("charts/episodic_return", []), STEP),
+            "is_weight": at(tags.get("per/mean_weight", []), STEP),
+            "p_min_over_mean": at(tags.get("per/p_min_over_mean", []), STEP),
+            "adam_eps_bound": {part: at(tags.get(tag, []), STEP) for part, tag in
+                               (("all", "adam/eps_bound"), ("torso", "adam/eps_bound_torso"),
+                                ("head", "adam/eps_bound_head"))},
+            "dead_layers": {layer: value for layer, value in dead.items() if value is not None and value >= 0.5}}
+
+
+def peer_run(folder: Path) -> dict:
+    tags = scalars(folder)
+    return {"folder": str(folder), "train_return_last_10": last_games(tags.get("charts/episodic_return", []), STEP),
+            "games_before_40k": sum(1 for s, _ in tags.get("charts/episodic_return", []) if s <= STEP)}
+
+
+def fmt(value: float | None, digits: int = 0) -> str:
+    return "-" if value is None else f"{value:,.{digits}f}"
+
+
+def percent(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.0f} %"
+
+
+def table(runs: list[dict]) -> str:
+    lines = ["| game | seed | change | eval 10k | 20k | 30k | 40k | last 10 training games | IS weight | "
+             "p_min/mean | Adam eps-bound (torso, head) | layers >= 50 % dead |", "|" + "---|" * 12]
+    for r in runs:
+        e, a = r["eval"], r["adam_eps_bound"]
+        dead = ", ".join(f"{k} {percent(v)}" for k, v in r["dead_layers"].items()) or "none"
+        lines.append(f"| {r['env_id'].replace('NoFrameskip-v4', '')} | {r['seed']} | {r['change']} | "
+                     + " | ".join(fmt(e.get(s)) for s in (10_000, 20_000, 30_000, 40_000))
+                     + f" | {fmt(r['train_return_last_10'])} | {fmt(r['is_weight'], 3)}"
+                     f" | {fmt(r['p_min_over_mean'], 4)} | {percent(a['all'])}"
+                     f" ({percent(a['torso'])}, {percent(a['head'])}) | {dead} |")
+    return "\n".join(lines)
+
+
+def main(args: Args) -> None:
+    root = Path(args.folder)
+    runs = [one_run(config.parent) for config in sorted(root.glob("*/config.json"))
+            if (config.parent / "eval.csv").is_file()]
+    runs.sort(key=lambda r: (r["env_id"], r["change"] != "preset", r["change"]))
+    peers = [peer_run(Path(p)) for p in args.peer or []]
+    out = {"command": "python experiments/rainbow_ablation.py " + " ".join([args.folder] + sum(
+        (["--peer", p] for p in args.peer or []), [])),
+           "machine": {"cpu": platform.processor() or platform.machine(),
+                       "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "torch": torch.__version__},
+           "step": STEP, "runs": runs, "peers": peers}
+    root.with_suffix(".json").write_text(json.dumps(out, indent=1) + "\n")
+    md = [f"Rainbow ablation at {STEP:,} steps (`{out['command']}`)", "", table(runs)]
+    for p in peers:
+        md += ["", f"Peer `{p['folder']}`: mean of its last {GAMES} training games before 40k: "
+               f"{fmt(p['train_return_last_10'])} ({p['games_before_40k']} games by then)"]
+    root.with_suffix(".md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
