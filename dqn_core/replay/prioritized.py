@@ -110,8 +110,9 @@ class _Prioritized:
         if hasattr(td_errors, "detach"):  # a torch tensor, on any device
             td_errors = td_errors.detach().float().cpu().numpy()
         priorities = (np.abs(td_errors).astype(np.float64) + self.eps) ** self.alpha
-        finite = np.isfinite(priorities)  # a NaN or inf TD error keeps its slot's old priority: the run's divergence
-        indices, priorities = indices[finite], priorities[finite]  # check (dqn_core.experiment) names the cause
+        finite = np.isfinite(priorities)
+        if not finite.all():  # a NaN or inf TD error keeps its slot's old priority: the divergence check names it
+            indices, priorities = indices[finite], priorities[finite]
         if self._sampled_at != self.added:  # transitions came in since the batch was drawn: skip the slots they took
             first, end = self._sampleable_range()
             keep = (indices - first) % self.capacity < end - first  # the slot's transition can be sampled now
