@@ -159,10 +159,9 @@ if __name__ == "__main__":
                     loss = dqn_loss(q_sa, target, args.loss)
                 optimizer.zero_grad()
                 loss.backward()
-                if args.max_grad_norm > 0:
-                    clip_grad_norm(q_network.parameters(), args.max_grad_norm)
+                grad_norm = clip_grad_norm(q_network.parameters(), args.max_grad_norm)  # its norm before, or None
                 optimizer.step()
-                experiment.log_train(loss, q_sa)
+                experiment.log_train(loss, q_sa, grad_norm)
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:

@@ -183,12 +183,11 @@ if __name__ == "__main__":
                 rb.update_priorities(data.indices, losses.detach())
                 optimizer.zero_grad()
                 loss.backward()
-                if args.max_grad_norm > 0:
-                    clip_grad_norm(q_network.parameters(), args.max_grad_norm)
+                grad_norm = clip_grad_norm(q_network.parameters(), args.max_grad_norm)  # its norm before, or None
                 optimizer.step()
                 q_network.reset_noise()  # fresh noise for the next steps of acting and the next update
                 target_network.reset_noise()
-                experiment.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1))
+                experiment.log_train(loss, (log_probs.detach().exp() * q_network.support).sum(dim=1), grad_norm)
 
             # sync target: a hard copy every target_network_frequency steps
             if global_step % args.target_network_frequency == 0:

@@ -8,7 +8,7 @@
     for global_step in range(start_step, args.total_timesteps):
         ...                                                # act, step, store, train, sync target
         experiment.log_episode(global_step, info)          # full-game returns from info["episode"]
-        experiment.log_train(loss, q_sa)                   # after each update (no GPU sync here)
+        experiment.log_train(loss, q_sa, grad_norm)        # after each update (no GPU sync here)
         experiment.after_step(global_step + 1, obs, epsilon)  # losses, divergence check, eval, checkpoints
     experiment.finish()                                    # final eval, final model
 
@@ -40,7 +40,9 @@ Guarantees:
   evaluation the optional ``after_eval(step, run_dir)`` runs (Pokemon Red draws its exploration maps).
 - Every ``checkpoint_freq`` steps ``<run>/checkpoints/<algo>_<step>_steps.pt`` is written
   atomically. Every 100 steps the latest TD loss and mean Q are logged and checked: a non-finite
-  one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run.
+  one writes ``<algo>_<step>_steps_nonfinite.pt`` (the same step convention) and stops the run. With
+  them goes ``losses/grad_norm_max``, the largest gradient norm before clipping of the updates since (where the
+  file clips).
 - Monitors (``experiment.monitor("dead_units", ...)``, see ``dqn_core.monitors``) are read every
   ``MONITOR_EVERY`` steps once this process has made an update, and at the last step: each value goes to
   TensorBoard, each summary into the progress line. A non-finite value is logged as read and said in
@@ -249,6 +251,7 @@ class Experiment:
         self.started: tuple[int, float] = (0, time.time())  # (step, time) when this process began its loop
         self.learning_since: tuple[int, float] | None = None  # ... and when it first trained
         self._train_stats: tuple[torch.Tensor, torch.Tensor] | None = None  # the latest (loss, q_sa)
+        self._grad_norm_max: torch.Tensor | None = None  # the largest pre-clip gradient norm since the last log
         self.monitors: list[Monitor] = []
         self._monitor_states: dict[str, Any] = {}  # from the checkpoint resumed, for monitors added later
         self._monitored_at: int | None = None  # the step of the latest reading
@@ -413,11 +416,17 @@ class Experiment:
         return {k: v / self.extras_episodes for k, v in sorted(self.extras_total.items())} if self.extras_episodes \
             else {}
 
-    def log_train(self, loss: torch.Tensor, q_sa: torch.Tensor) -> None:
-        """Keeps the latest update's loss and Q(s, a); ``after_step`` logs and checks them every 100 steps."""
+    def log_train(self, loss: torch.Tensor, q_sa: torch.Tensor, grad_norm: torch.Tensor | None = None) -> None:
+        """Keeps the latest update's loss and Q(s, a), and the largest ``grad_norm`` (the gradient's norm before
+        clipping, as ``dqn_core.run.clip_grad_norm`` returns it); ``after_step`` logs and checks them every 100
+        steps."""
         if self.learning_since is None:
             self.learning_since = (self.steps_done, time.time())
         self._train_stats = (loss.detach(), q_sa.detach())
+        if grad_norm is not None:
+            grad_norm = grad_norm.detach()
+            self._grad_norm_max = grad_norm if self._grad_norm_max is None else torch.maximum(self._grad_norm_max,
+                                                                                             grad_norm)
 
     def _check_train_stats(self, step: int) -> None:
         if self._train_stats is None:
@@ -436,6 +445,9 @@ class Experiment:
             )
         self.log.scalar("losses/td_loss", loss_value, step)
         self.log.scalar("losses/q_values", q_value, step)
+        if self._grad_norm_max is not None:
+            self.log.scalar("losses/grad_norm_max", self._grad_norm_max.item(), step)
+            self._grad_norm_max = None
 
     def after_step(self, step: int, obs: Any, epsilon: float) -> None:
         """Called with the number of steps done and the loop's current obs (what a checkpoint saves)."""

@@ -170,7 +170,8 @@ def first_weight_layer(network: nn.Module) -> tuple[str, nn.Module]:
     for name, module in network.named_modules():
         if isinstance(module, (nn.Conv2d, nn.Linear)):
             return name, module
-    raise TypeError(f"first_layer reads a network with a convolution or linear layer; {type(network).__name__} has none")
+    raise TypeError(f"first_layer reads a network with a convolution or linear layer; {type(network).__name__} "
+                    "has none")
 
 
 class FirstLayer:

@@ -18,7 +18,8 @@
 - ``bf16_autocast(device, enabled)``: ``torch.autocast`` to bfloat16 when enabled, else a no-op.
 - ``fused_adam(device)``: whether ``torch.optim.Adam(fused=True)`` runs on that device (CPU, CUDA).
 - ``clip_grad_norm(parameters, max_norm)``: the gradients of ``torch.nn.utils.clip_grad_norm_``, bit for
-  bit, without its multiplication by exactly 1.0 when the norm is already small enough.
+  bit, without its multiplication by exactly 1.0 when the norm is already small enough; ``max_norm`` 0
+  does nothing.
 - ``seed_everything(seed, deterministic)``: python, numpy and torch; ``deterministic`` makes CUDA
   use deterministic cuDNN kernels (CPU runs are deterministic for a fixed seed without it).
 - ``make_run_dir(args, default_name)``: ``<output_dir>/<run_name>/`` with ``config.json`` (the
@@ -26,7 +27,8 @@
   holds a run folder: ``claim_run_dir`` takes it atomically (a lock on ``<run>/run.lock``) before
   anything is written, and the lock ends with the process, however it ends.
 - ``RunLogger``: TensorBoard scalars under ``<run>/tb`` and a compact progress line (step, SPS,
-  epsilon, last episode return, last eval, ETA) refreshed at most a few times a second.
+  epsilon, last episode return, last eval, ETA) refreshed at most a few times a second;
+  ``read_scalars(tb)`` reads every point of them back, per tag, in step order.
 """
 
 from __future__ import annotations
@@ -244,14 +246,16 @@ def fused_adam(device: torch.device) -> bool:
     return device.type in ("cpu", "cuda")
 
 
-def clip_grad_norm(parameters: Iterable[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
-    """Scales the gradients to a global L2 norm of at most ``max_norm``; returns the norm before.
+def clip_grad_norm(parameters: Iterable[torch.nn.Parameter], max_norm: float) -> torch.Tensor | None:
+    """Scales the gradients to a global L2 norm of at most ``max_norm``; returns the norm before. ``max_norm`` 0
+    leaves them as they are and returns None, without measuring the norm.
 
     The same numbers as ``torch.nn.utils.clip_grad_norm_``, which multiplies every gradient by
     ``min(1, max_norm / (norm + 1e-6))`` even when that factor is exactly 1. On the CPU the product is
-    skipped then: in experiments/loop_profile.py's Pong run the clip took 0.62 ms per training cycle,
-    against 1.02 with torch's in an earlier profile (docs/measurements.md, "Next to CleanRL and SB3"). On a GPU the test
+    skipped then (docs/measurements.md, "Next to CleanRL and SB3", says what that saves). On a GPU the test
     would make the host wait for the norm, so there it always multiplies, as torch does."""
+    if max_norm <= 0:
+        return None
     params = [p for p in parameters if p.grad is not None]
     norm = torch.nn.utils.get_total_norm([p.grad for p in params])
     if norm.device.type != "cpu" or max_norm / (norm + 1e-6) < 1.0:  # torch's own clip factor, below 1
@@ -392,3 +396,12 @@ class RunLogger:
         if self.tty:
             print()
         self.writer.close()
+
+
+def read_scalars(tb: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar a run logged under ``tb`` (its ``<run>/tb``): tag -> [(step, value)] in step order."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tb), size_guidance={"scalars": 0})  # 0: keep every point, not a sample
+    events.Reload()
+    return {tag: sorted((e.step, e.value) for e in events.Scalars(tag)) for tag in events.Tags()["scalars"]}

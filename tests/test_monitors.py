@@ -266,8 +266,8 @@ def test_a_run_that_ends_before_learning_says_once_that_nothing_was_measured(tmp
                    "--resume", str(tmp_path / "a" / "checkpoints" / "dqn_cartpole_250_steps.pt"))
     out = capsys.readouterr().out
     said = [line for line in out.splitlines() if "nothing measured" in line]
-    assert said == ["monitors (dead_units, first_layer): nothing measured, this run made no update (it ended at step 300, "
-                    "learning starts at step 450)"], out  # 250 + the 200 transitions it refills
+    assert said == ["monitors (dead_units, first_layer): nothing measured, this run made no update (it ended at "
+                    "step 300, learning starts at step 450)"], out  # 250 + the 200 transitions it refills
     events = EventAccumulator(str(tmp_path / "b" / "tb")).Reload()
     assert not [tag for tag in events.Tags()["scalars"] if tag.startswith("dead_units/")]
 

@@ -310,13 +310,36 @@ class _Args:
     resume: str | None = None
 
 
-def test_non_finite_loss_stops_with_a_marked_checkpoint(tmp_path):
+def _cartpole_experiment(tmp_path):
+    """An Experiment around a fresh CartPole network, for driving its log and check calls by hand."""
     net = QNetwork(4, 2)
     env = make_classic_env("CartPole-v1")
     parts = {"q_network": net, "target_network": copy.deepcopy(net), "optimizer": torch.optim.Adam(net.parameters()),
              "rng": np.random.default_rng(0), "env": env, "buffer": ReplayBuffer(10, (4,))}
     exp = Experiment(_Args(output_dir=str(tmp_path)), "dqn_cartpole", parts, make_classic_env("CartPole-v1"),
                      torch.device("cpu"))
+    return exp, env
+
+
+def test_grad_norm_max_is_the_largest_norm_since_the_previous_log(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    exp, env = _cartpole_experiment(tmp_path)
+    exp.start()
+    obs, _ = env.reset(seed=0)
+    for step, norm in zip(range(1, 301), [3.0, 40.0, 2.0] * 50 + [1.0, 0.5] * 75, strict=True):
+        exp.log_train(torch.tensor(1.0), torch.tensor([0.5]), torch.tensor(norm))
+        exp.after_step(step, obs, 1.0)
+    exp.log_train(torch.tensor(1.0), torch.tensor([0.5]))  # a file without the norm: nothing to log at 400
+    exp.after_step(400, obs, 1.0)
+    exp.log.close()
+    events = EventAccumulator(str(tmp_path / "r" / "tb")).Reload()
+    points = [(e.step, e.value) for e in events.Scalars("losses/grad_norm_max")]
+    assert points == [(100, 40.0), (200, 40.0), (300, 1.0)]  # 101-150 hold 40s; 201-300 at most 1
+
+
+def test_non_finite_loss_stops_with_a_marked_checkpoint(tmp_path):
+    exp, env = _cartpole_experiment(tmp_path)
     assert exp.start() == 0
     obs, _ = env.reset(seed=0)
     exp.log_train(torch.tensor(1.0), torch.tensor([0.5]))

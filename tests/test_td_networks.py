@@ -409,6 +409,17 @@ def test_clip_grad_norm_gives_torchs_gradients_bit_for_bit(max_norm):
         assert torch.equal(mine.grad, before) == (max_norm == 1e3)  # changed only when the norm was too large
 
 
+def test_clip_grad_norm_returns_the_norm_before_and_zero_leaves_the_gradients():
+    from dqn_core.run import clip_grad_norm
+
+    a, b = torch.nn.Parameter(torch.zeros(2)), torch.nn.Parameter(torch.zeros(1))
+    a.grad, b.grad = torch.tensor([30.0, 0.0]), torch.tensor([40.0])
+    assert clip_grad_norm([a, b], 0.0) is None  # 0: no clipping
+    assert a.grad.tolist() == [30.0, 0.0] and b.grad.tolist() == [40.0]
+    assert float(clip_grad_norm([a, b], 10.0)) == 50.0  # the norm before clipping, sqrt(30^2 + 40^2) ...
+    assert torch.allclose(a.grad, torch.tensor([6.0, 0.0])) and torch.allclose(b.grad, torch.tensor([8.0]))  # ... to 10
+
+
 @pytest.mark.parametrize("kind", ["mlp", "mlp_dueling", "cnn", "cnn_rainbow", "recurrent"])
 def test_the_last_layer_computes_in_fp32_under_bf16_autocast(kind):
     torch.manual_seed(0)
