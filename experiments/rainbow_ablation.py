@@ -23,6 +23,8 @@ import numpy as np
 import torch
 import tyro
 
+from dqn_core.run import read_scalars
+
 PRESET = {"network": "data-efficient", "n_step": 20, "per_alpha": 0.5, "per_beta0": 0.4, "per_beta_end": 1.0,
           "per_weights": "buffer-min", "adam_eps": 1.5e-4}
 STEP = 40_000
@@ -35,14 +37,6 @@ class Args:
     """the folder holding one run folder per (game, change)"""
     peer: list[str] | None = None
     """CleanRL rainbow_atari.py run folders (TensorBoard files) to add, by their training games"""
-
-
-def scalars(tb: Path) -> dict[str, list[tuple[int, float]]]:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(tb), size_guidance={"scalars": 0})
-    events.Reload()
-    return {tag: sorted((e.step, e.value) for e in events.Scalars(tag)) for tag in events.Tags()["scalars"]}
 
 
 def at(points: list[tuple[int, float]], step: int) -> float | None:
@@ -65,7 +59,7 @@ def one_run(folder: Path) -> dict:
     config = json.loads((folder / "config.json").read_text())
     with (folder / "eval.csv").open() as f:
         evals = {int(r["step"]): float(r["mean_return"]) for r in csv.DictReader(f) if int(r["step"]) <= STEP}
-    tags = scalars(folder / "tb")
+    tags = read_scalars(folder / "tb")
     dead = {tag.split("/", 1)[1]: at(points, STEP) for tag, points in tags.items() if tag.startswith("dead_units/")}
     return {"folder": folder.name, "env_id": config["env_id"], "seed": config["seed"], "change": change_of(config),
             "eval": evals, "train_return_last_10": last_games(tags.get("charts/episodic_return", []), STEP),
@@ -78,7 +72,7 @@ def one_run(folder: Path) -> dict:
 
 
 def peer_run(folder: Path) -> dict:
-    tags = scalars(folder)
+    tags = read_scalars(folder)
     return {"folder": str(folder), "train_return_last_10": last_games(tags.get("charts/episodic_return", []), STEP),
             "games_before_40k": sum(1 for s, _ in tags.get("charts/episodic_return", []) if s <= STEP)}
 

@@ -53,7 +53,7 @@ import numpy as np
 import tyro
 
 from dqn_core.errors import UsageError
-from dqn_core.run import install_one_line_errors
+from dqn_core.run import install_one_line_errors, read_scalars
 
 # what a run is called, where it ran, and what its checkpoints hold: none of these changes what it learns
 # (tests/test_resume.py checks the checkpoint flags)
@@ -85,14 +85,17 @@ class Args:
 
 def training_returns(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     """(steps, returns) of every training episode a run logged to TensorBoard, in step order."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(folder / "tb"), size_guidance={"scalars": 0})  # 0: keep every point
-    events.Reload()
-    if "charts/episodic_return" not in events.Tags()["scalars"]:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
-    points = sorted((e.step, e.value) for e in events.Scalars("charts/episodic_return"))
+    points = read_scalars(folder / "tb").get("charts/episodic_return", [])
     return np.array([p[0] for p in points], dtype=np.int64), np.array([p[1] for p in points], dtype=float)
+
+
+def shared_points(members: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values): the steps every run of a group has a point at (a run evaluated more often has points
+    between them, left out) and each run's value there, one row per run."""
+    steps = members[0]["steps"]
+    for m in members[1:]:
+        steps = np.intersect1d(steps, m["steps"])
+    return steps, np.array([m["returns"][np.searchsorted(m["steps"], steps)] for m in members])
 
 
 def windowed(steps: np.ndarray, returns: np.ndarray, at: np.ndarray, window: int) -> np.ndarray:
@@ -400,9 +403,7 @@ if __name__ == "__main__":
         for (label, env), members in sorted(groups.items()):
             if env != env_id:
                 continue
-            steps = members[0]["steps"]
-            same = [m["returns"] for m in members if np.array_equal(m["steps"], steps)]
-            values = np.array(same)
+            steps, values = shared_points(members)
             mean = values.mean(0)
             band = np.array([bootstrap(values[:, i], np.mean, 500, rng) for i in range(values.shape[1])])
             ax.plot(steps, mean, label=f"{label} ({len(values)} runs)")

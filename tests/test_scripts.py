@@ -134,7 +134,8 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
     assert "left out 1 unfinished run(s)" in done.stdout
     normalized = (tmp_path / "agg" / "t_normalized.md").read_text()
     assert "| GameA-v0 | g | 5.0, 10.0, 0.0 | 5.0 +- 4.1 | 0.500 | 10 | 5.0 (4 runs) | 0 | 10 |" in normalized
-    assert "| GameB-v0 | g | 150.0, 100.0, 300.0 | 183.3 +- 85.0 | 0.833 | 150 | 150.0 (4 runs) | 100 | 200 |" in normalized
+    assert ("| GameB-v0 | g | 150.0, 100.0, 300.0 | 183.3 +- 85.0 | 0.833 | 150 | 150.0 (4 runs) | 100 | 200 |"
+            in normalized)
     result = json.loads((tmp_path / "agg" / "t_across_envs.json").read_text())
     assert result["envs"] == ["GameA-v0", "GameB-v0"]  # GameC has no runs
     # g: normalized 0.5, 1, 0 and 0.5, 0, 2 -> IQM of 0, 0.5, 0.5, 1 = 0.5; gap (1 + 1 + 0.5 + 0.5) / 6 = 0.5
@@ -164,7 +165,8 @@ def test_aggregate_normalizes_by_human_and_random_and_aggregates_across_envs(tmp
                                            "GameB-v0": {"random": 100, "human": 200, "RUNS": [150]}}}))
     bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",
               str(tmp_path / "bad" / "t"), timeout=120)
-    assert bad.returncode == 2 and "RUNS has a different number of runs per env (GameA-v0: 2, GameB-v0: 1)" in bad.stderr
+    assert bad.returncode == 2
+    assert "RUNS has a different number of runs per env (GameA-v0: 2, GameB-v0: 1)" in bad.stderr
     assert len(bad.stderr.splitlines()) == 1
     scores.write_text(json.dumps({"envs": {"GameA-v0": {"random": 10, "human": 0}}}))
     bad = run("scripts/aggregate.py", str(tmp_path / "runs"), "--normalize", str(scores), "--output",

@@ -208,6 +208,21 @@ def test_iqm_and_bootstrap_by_hand():
     assert low == 0.0 and high == 10.0  # both resamples of one value appear
 
 
+def test_a_groups_curve_keeps_the_steps_all_its_runs_share():
+    import numpy as np
+
+    from tests.helpers import ROOT as root
+
+    sys.path.insert(0, str(root / "scripts"))
+    from aggregate import shared_points
+
+    members = [{"steps": np.array([10, 20, 30, 40]), "returns": np.array([1.0, 2.0, 3.0, 4.0])},  # every 10
+               {"steps": np.array([20, 40]), "returns": np.array([5.0, 6.0])}]  # every 20
+    steps, values = shared_points(members)
+    assert steps.tolist() == [20, 40]
+    assert values.tolist() == [[2.0, 4.0], [5.0, 6.0]]  # both runs, at their own values there
+
+
 def test_aggregate_names_a_group_by_what_splits_its_file_on_any_env():
     """lr splits the runs on GameA, so it names them on GameB too, where only one lr ran; total_timesteps differs
     only from env to env and names nothing; a setting one config lacks (an older run) names nothing either."""
@@ -222,8 +237,8 @@ def test_aggregate_names_a_group_by_what_splits_its_file_on_any_env():
         return {"folder": Path(f"/runs/{env_id}_{lr}_{seed}"), "config": {"exp_name": "dqn", "env_id": env_id,
                 "learning_rate": lr, "total_timesteps": steps, "seed": seed, **more}}
 
-    runs = [make("GameA", 1e-3, 100, 1, gamma=0.9), make("GameA", 1e-4, 100, 1, gamma=0.99), make("GameA", 1e-4, 100, 2),
-            make("GameB", 1e-4, 200, 1, gamma=0.9), make("GameB", 1e-4, 200, 2, gamma=0.9)]
+    runs = [make("GameA", 1e-3, 100, 1, gamma=0.9), make("GameA", 1e-4, 100, 1, gamma=0.99),
+            make("GameA", 1e-4, 100, 2), make("GameB", 1e-4, 200, 1, gamma=0.9), make("GameB", 1e-4, 200, 2, gamma=0.9)]
     groups = group_runs(runs)
     assert {label: len(members) for label, members in groups.items()} == {
         ("dqn learning_rate=0.001", "GameA"): 1, ("dqn learning_rate=0.0001", "GameA"): 2,
