@@ -52,7 +52,8 @@ def main() -> None:
     parser.add_argument("--output", required=True)
     args = parser.parse_args()
     saved = torch.load(args.saved, map_location="cpu", weights_only=False)
-    n_actions, in_channels = saved["q_net"]["q_net.0.weight"].shape[0], saved["q_net"]["features_extractor.cnn.0.weight"].shape[1]
+    n_actions = saved["q_net"]["q_net.0.weight"].shape[0]
+    in_channels = saved["q_net"]["features_extractor.cnn.0.weight"].shape[1]
     network = NatureCNN(n_actions, in_channels)
     network.load_state_dict(ours(saved["q_net"]))
     frames = torch.randint(0, 256, (8, in_channels, 84, 84), dtype=torch.uint8)
