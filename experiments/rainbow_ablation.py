@@ -49,6 +49,8 @@ class Args:
     """CleanRL rainbow_atari.py run folders (TensorBoard files) to add, by their training games"""
     preset: Literal["atari100k", "minatar"] = "atari100k"
     """which preset the runs change: rainbow_atari.py's Atari 100k one, or rainbow_minatar.py's"""
+    step: int | None = None
+    """the step to read the runs at, >= 1 (None: the preset's, 40k or 700k)"""
 
 
 def at(points: list[tuple[int, float]], step: int) -> float | None:
@@ -118,6 +120,7 @@ def table(runs: list[dict], games: int, digits: int) -> str:
 def main(args: Args) -> None:
     root = Path(args.folder)
     preset, step, games, digits = PRESETS[args.preset]
+    step = args.step or step
     runs = [one_run(config.parent, preset, step, games) for config in sorted(root.glob("*/config.json"))
             if (config.parent / "eval.csv").is_file()]
     runs.sort(key=lambda r: (r["env_id"], r["change"] != "preset", r["change"]))
@@ -126,6 +129,8 @@ def main(args: Args) -> None:
                                                                            [])
     if args.preset != "atari100k":
         command += ["--preset", args.preset]
+    if args.step:
+        command += ["--step", str(args.step)]
     out = {"command": " ".join(command),
            "machine": {"cpu": platform.processor() or platform.machine(),
                        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "torch": torch.__version__},
