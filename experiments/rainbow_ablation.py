@@ -36,7 +36,8 @@ PRESETS = {
     "atari100k": ({"network": "data-efficient", "n_step": 20, "per_alpha": 0.5, "per_beta0": 0.4, "per_beta_end": 1.0,
                    "per_weights": "buffer-min", "adam_eps": 1.5e-4}, 40_000, 10, 0),
     "minatar": ({"adam_eps": 3.125e-4, "per_alpha": 0.5, "per_beta0": 0.5, "per_beta_end": 0.5,
-                 "per_weights": "batch-max", "n_step": 3, "v_min": -100.0, "v_max": 100.0, "hidden_units": 0},
+                 "per_weights": "batch-max", "n_step": 3, "v_min": -100.0, "v_max": 100.0, "hidden_units": 0,
+                 "exploration_steps": 0, "exploration_final_eps": 0.0},
                 700_000, 100, 2),
 }
 
