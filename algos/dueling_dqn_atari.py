@@ -49,6 +49,8 @@ class Args:
     """agent steps to train for (each is 4 emulator frames)"""
     learning_rate: within(float, 0, above=True) = 1e-4
     """Adam learning rate"""
+    adam_eps: within(float, 0, above=True) = 1e-8
+    """Adam's epsilon, > 0 (torch's, SB3's and CleanRL's 1e-8; Dopamine's DQN and Rainbow's 1.5e-4)"""
     buffer_size: within(int, 1) = 10_000
     """replay buffer capacity in transitions (each frame is stored once: ~7.2 KB per transition)"""
     gamma: within(float, 0, 1) = 0.99
@@ -105,7 +107,8 @@ if __name__ == "__main__":
     n_actions = int(env.action_space.n)
 
     q_network = for_speed(NatureCNN(n_actions, in_channels=args.frame_stack, dueling=True), device)
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=fused_adam(device))
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps,
+                                 fused=fused_adam(device))
     target_network = copy.deepcopy(q_network).requires_grad_(False)  # targets never get gradients
 
     rb = FrameReplayBuffer(args.buffer_size, stack=args.frame_stack, gamma=args.gamma, device=device, seed=args.seed)

@@ -289,3 +289,17 @@ def test_monitors_write_their_scalars_at_the_last_step(tiny_runs, algo, tags):
     for tag in tags:
         values = events.Scalars(tag)
         assert [e.step for e in values] == [240] and 0.0 <= values[0].value <= 1.0, (tag, values)
+
+
+@pytest.mark.parametrize("algo", ["dqn_atari", "double_dqn_atari", "dueling_dqn_atari", "nstep_dqn_atari",
+                                  "per_dqn_atari", "rainbow_atari"])
+def test_adam_eps_is_the_optimizers_epsilon(tmp_path, algo):
+    """--adam-eps reaches Adam: the checkpoint's optimizer holds it in every parameter group, and it learned."""
+    flags = dict(zip(ATARI_TINY[::2], ATARI_TINY[1::2], strict=True))
+    flags.update({"--total-timesteps": "120", "--checkpoint-freq": "120", "--eval-freq": "0"})
+    run_in_process(f"algos/{algo}.py", *[x for pair in flags.items() for x in pair], "--adam-eps", "3e-4",
+                   "--device", "cpu", "--output-dir", str(tmp_path), "--run-name", algo)
+    saved = load_checkpoint(tmp_path / algo / "checkpoints" / f"{algo}_120_steps.pt")
+    optimizer = saved["parts"]["optimizer"]
+    assert [group["eps"] for group in optimizer["param_groups"]] == [3e-4] * len(optimizer["param_groups"])
+    assert optimizer["state"], "no update was made"
