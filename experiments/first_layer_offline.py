@@ -20,7 +20,8 @@ online run also changes its data as it learns. The variants:
 Every ``--every`` updates it reads, on 128 observations drawn once from the buffer: per ReLU layer the units
 alive (``dqn_core.monitors.relu_report``), how many of the 32 first-layer filters fire anywhere, the first
 layer's statistics (``dqn_core.monitors.FirstLayer``: weight and bias means, smallest and largest filter sum,
-Adam's next step direction and its agreement), the mean Q on the probe and the TD target's batch mean.
+Adam's next step direction and its agreement, the median of Adam's denominator sqrt(v_hat) over its weights and
+the share of them below 1.5e-4), the mean Q on the probe and the TD target's batch mean.
 Writes ``experiments/results/<name>.json``.
 """
 
@@ -89,6 +90,12 @@ def run_variant(variant: str, saved: dict, rb: FrameReplayBuffer, probe: torch.T
             q_mean = float(net(probe).float().mean())
         net.train()
         first = monitor.read(update)
+        state = optimizer.state.get(monitor.layer.weight)
+        if state:  # the first layer's Adam denominators, sqrt(v_hat), against Dopamine's epsilon
+            beta2 = optimizer.param_groups[0]["betas"][1]
+            root_v = (state["exp_avg_sq"] / (1.0 - beta2 ** float(state["step"]))).sqrt()
+            first["first_layer/sqrt_v_median"] = float(root_v.median())
+            first["first_layer/sqrt_v_below_1.5e-4"] = float((root_v < 1.5e-4).float().mean())
         row = {"update": update, "filters_firing": int((conv1_out > 0).any(dim=2).any(dim=0).sum()),
                "alive": {name: alive for name, alive, _, _, _ in layers}, "q_mean": q_mean,
                "target_mean": target_mean, **{k.split("/", 1)[1]: v for k, v in first.items()}}
@@ -96,7 +103,8 @@ def run_variant(variant: str, saved: dict, rb: FrameReplayBuffer, probe: torch.T
         print(f"{variant:16s} {update:6d} | filters firing {row['filters_firing']:2d}/32 | alive "
               + " ".join(f"{a}" for a in row["alive"].values())
               + f" | w mean {row['weight_mean']:+.5f} sums {row['unit_sum_min']:+.3f}..{row['unit_sum_max']:+.3f}"
-              + f" | adam dir {row.get('adam_direction', float('nan')):+.3f} | Q {q_mean:+.4f}"
+              + f" | adam dir {row.get('adam_direction', float('nan')):+.3f}"
+              + f" sqrt(v) median {row.get('sqrt_v_median', float('nan')):.2e} | Q {q_mean:+.4f}"
               + ("" if target_mean is None else f" target {target_mean:+.4f}"), flush=True)
 
     read(0, None)

@@ -81,7 +81,10 @@ def one_run(folder: Path) -> dict:
         evaluation = None
     else:
         settings = json.loads((folder / "config.json").read_text())
-        config, seed = ("ours --bf16" if settings.get("bf16") else "ours fp32"), settings["seed"]
+        config = "ours --bf16" if settings.get("bf16") else "ours fp32"
+        if settings.get("adam_eps", 1e-8) != 1e-8:
+            config += f" --adam-eps {settings['adam_eps']:g}"
+        seed = settings["seed"]
         tags = read_scalars(folder / "tb")
         series = {tag.split("/", 1)[1]: [p for p in points if p[0] <= STEPS[-1]]
                   for tag, points in tags.items() if tag.startswith("dead_units/")}

@@ -1,11 +1,11 @@
 #!/bin/bash
 # E15's runs (issue 61): one lane of Pong runs to 250k steps, each argument in turn, then their dead units.
 #
-#   experiments/seed_deaths_runs.sh <out> ours:<seed>:fp32 ours:<seed>:bf16 sb3:<seed> ...
+#   experiments/seed_deaths_runs.sh <out> ours:<seed>:fp32 ours:<seed>:bf16 ours:<seed>:eps1.5e-4 sb3:<seed> ...
 #   python experiments/seed_deaths.py <out>        # the table, once the runs are in
 #
 # ours: algos/dqn_atari.py with docs/pong/ours_seed1/config.json's settings (a 10M-step schedule, so epsilon
-#   falls over the first 1M steps as there), checkpoints with the buffer every 50k (100k = learning's start,
+#   falls over the first 1M steps as there; eps1.5e-4: fp32 with --adam-eps 1.5e-4), checkpoints with the buffer every 50k (100k = learning's start,
 #   for experiments/first_layer_offline.py), stopped once its 250k checkpoint and evaluation are written.
 # sb3: experiments/sb3_pong.py (the same settings in Stable-Baselines3) in the venv $SB3_VENV, which holds
 #   stable-baselines3 and ale-py, never this project's venv (python3 -m venv $SB3_VENV; $SB3_VENV/bin/pip install
@@ -25,7 +25,12 @@ for item in "$@"; do
     run="ours_${prec}_seed${seed}"
     [ -f "$out/$run/dead_units_250000.md" ] && { log "skip $run (done)"; continue; }
     rm -rf "${out:?}/$run"
-    flag=""; [ "$prec" = bf16 ] && flag="--bf16"
+    case "$prec" in
+      fp32) flag="" ;;
+      bf16) flag="--bf16" ;;
+      eps1.5e-4) flag="--adam-eps 1.5e-4" ;;  # fp32 with Dopamine's Adam epsilon (E15)
+      *) log "unknown configuration $item (fp32, bf16 or eps1.5e-4)"; continue ;;
+    esac
     log "start $run"
     python algos/dqn_atari.py --env-id PongNoFrameskip-v4 --seed "$seed" $flag --total-timesteps 10000000 \
       --learning-rate 1e-4 --buffer-size 10000 --learning-starts 100000 --target-network-frequency 1000 \
@@ -53,7 +58,7 @@ for item in "$@"; do
         && python scripts/dead_units.py --model "$out/$run/model_${step}.pt" > "$out/$run/dead_units_${step}.md"
     done
   else
-    log "unknown item $item (ours:<seed>:fp32|bf16 or sb3:<seed>)"; continue
+    log "unknown item $item (ours:<seed>:fp32|bf16|eps1.5e-4 or sb3:<seed>)"; continue
   fi
   log "end $run"
 done
