@@ -22,9 +22,11 @@ resume without a saved buffer starts a new episode (the frame buffer needs episo
 ``experiment.env_restored`` tells the loop which; ``begin()`` hands the loop that episode's observation,
 and a resume without a buffer learns only once ``min(learning_starts, buffer_size)`` new
 transitions are in. A restored buffer whose env could not be restored gets
-``end_episode()``. Besides its parts, a checkpoint holds the step, the args, the network config,
-the global random states (python, numpy, torch on the CPU and on the training device only), and
-the run's bookkeeping (episode count, eval history, best eval mean, the loop's current obs).
+``end_episode()``. An optimizer gets back its state (moments, step counts) but keeps the settings it
+was built with, so that ``--resume <file> --learning-rate <x>`` trains on with ``x``. Besides its
+parts, a checkpoint holds the step, the args, the network config, the global random states (python,
+numpy, torch on the CPU and on the training device only), and the run's bookkeeping (episode count,
+eval history, best eval mean, the loop's current obs).
 
 Guarantees:
 
@@ -172,6 +174,13 @@ def _restore(part: Any, state: Any) -> None:
         part.bit_generator.state = _numpy(state)
     elif isinstance(part, gym.Env):
         restore_env_state(part, _numpy(state))
+    elif isinstance(part, torch.optim.Optimizer):
+        # the moments and step counts come back; the settings (lr, eps, betas, ...) stay those this run built from
+        # its flags: the checkpoint's, unless the command line changed one (load_state_dict would undo that)
+        settings = [{k: v for k, v in group.items() if k != "params"} for group in part.param_groups]
+        part.load_state_dict(state)
+        for group, kept in zip(part.param_groups, settings, strict=True):
+            group.update(kept)
     else:
         part.load_state_dict(state)
 

@@ -392,3 +392,20 @@ def test_checkpoints_do_not_change_what_a_run_learns(tmp_path):
     assert any((tmp_path / "b" / "checkpoints").iterdir())
     assert same_weights(weights(tmp_path / "a" / "final_model.pt"), weights(tmp_path / "b" / "final_model.pt"))
     assert (tmp_path / "a" / "eval.csv").read_text() == (tmp_path / "b" / "eval.csv").read_text()
+
+
+def test_a_resume_keeps_the_optimizer_settings_of_its_command_line(tmp_path):
+    """--resume with --learning-rate (or --adam-eps) changed trains on with the new value, Adam's moments restored;
+    with nothing changed the settings are the checkpoint's."""
+    args = [*CARTPOLE, "--total-timesteps", "1200", "--checkpoint-freq", "600", "--eval-freq", "0", "--save-buffer"]
+    run_in_process("algos/rainbow_cartpole.py", *args, "--output-dir", str(tmp_path), "--run-name", "a")
+    half = tmp_path / "a" / "checkpoints" / "rainbow_cartpole_600_steps.pt"
+    saved = load_checkpoint(half)["parts"]["optimizer"]
+    for name, extra, lr, eps in (("same", [], saved["param_groups"][0]["lr"], saved["param_groups"][0]["eps"]),
+                                 ("changed", ["--learning-rate", "3e-3", "--adam-eps", "1e-3"], 3e-3, 1e-3)):
+        run_in_process("algos/rainbow_cartpole.py", "--resume", str(half), *extra, "--output-dir", str(tmp_path),
+                       "--run-name", name)
+        end = load_checkpoint(tmp_path / name / "checkpoints" / "rainbow_cartpole_1200_steps.pt")["parts"]["optimizer"]
+        assert [(g["lr"], g["eps"]) for g in end["param_groups"]] == [(lr, eps)]
+        steps = {int(s["step"]) for s in end["state"].values()}
+        assert steps == {int(next(iter(saved["state"].values()))["step"]) + 300}  # restored, then 600 steps / 2
