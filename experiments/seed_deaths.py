@@ -136,7 +136,7 @@ TRACED = (("conv1 dead", "dead_units/conv1", "{:.0%}"), ("w mean", "first_layer/
 
 
 def traces(folder: Path, names: list[str], every: int, start: int) -> str:
-    """One table per reading, a column per run: the last value at or before each step."""
+    """One table per reading, a column per run: the last value at or before each step ("-" after its last)."""
     tags = {name: read_scalars(folder / name / "tb") for name in names}
     last = max((points[-1][0] for run in tags.values() for points in run.values() if points), default=start)
     steps = range(start, min(last, STEPS[-1]) + 1, every)
@@ -146,8 +146,10 @@ def traces(folder: Path, names: list[str], every: int, start: int) -> str:
         for step in steps:
             cells = []
             for name in names:
-                before = [v for s, v in tags[name].get(tag, []) if s <= step]
-                cells.append(form.format(before[-1]) if before else "-")
+                points = tags[name].get(tag, [])
+                before = [v for s, v in points if s <= step]
+                ended = not points or step > points[-1][0] + 1_000  # a run stopped early shows no reading after it
+                cells.append(form.format(before[-1]) if before and not ended else "-")
             md.append(f"| {step:,} | " + " | ".join(cells) + " |")
         md.append("")
     return "\n".join(md)
