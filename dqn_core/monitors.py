@@ -64,6 +64,12 @@ def percent(fraction: float) -> str:
 
 
 # -- Adam's epsilon ---------------------------------------------------------------------------------
+def adam_root_v_hat(state: dict[str, Any], beta2: float) -> torch.Tensor:
+    """``sqrt(v_hat)`` per element, ``v_hat = exp_avg_sq / (1 - beta2^t)``: what Adam adds its epsilon to, from one
+    parameter's optimizer state (a live one or a checkpoint's)."""
+    return (state["exp_avg_sq"] / (1.0 - beta2 ** float(state["step"]))).sqrt()
+
+
 def adam_epsilon_bound(optimizer: torch.optim.Optimizer,
                        part_of: dict[int, str] | None = None) -> dict[str, tuple[int, int]]:
     """(epsilon-bound elements, elements) over the parameters that hold Adam state, under ``"all"`` and, with
@@ -195,8 +201,7 @@ class FirstLayer:
             return None
         (beta1, beta2), t = group["betas"], float(state["step"])
         m_hat = state["exp_avg"] / (1.0 - beta1**t)
-        v_hat = state["exp_avg_sq"] / (1.0 - beta2**t)
-        return -m_hat / (v_hat.sqrt() + group["eps"])
+        return -m_hat / (adam_root_v_hat(state, beta2) + group["eps"])
 
     def read(self, step: int) -> dict[str, float]:
         weight = self.layer.weight.detach().float()

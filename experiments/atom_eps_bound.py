@@ -19,6 +19,8 @@ from pathlib import Path
 import torch
 import tyro
 
+from dqn_core.monitors import adam_root_v_hat
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -46,8 +48,7 @@ def main(args: Args) -> None:
               "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__}}
     for index, name in enumerate(names):
         state = optimizer["state"][index]
-        v_hat = state["exp_avg_sq"] / (1 - beta2 ** float(state["step"]))
-        bound = (v_hat.sqrt() < eps).float()
+        bound = (adam_root_v_hat(state, beta2) < eps).float()
         result.setdefault("parameters", {})[name] = round(float(bound.mean()), 4)
         if name.endswith("weight_mu"):  # rows: atoms (value), or actions x atoms (advantage)
             per_atom = bound.reshape(-1, atoms, bound.shape[-1]).mean(dim=(0, 2))

@@ -40,7 +40,7 @@ import torch
 import tyro
 
 from dqn_core.checkpoint import load_checkpoint
-from dqn_core.monitors import FirstLayer, relu_outputs, relu_report
+from dqn_core.monitors import FirstLayer, adam_root_v_hat, relu_outputs, relu_report
 from dqn_core.networks import build_q_network
 from dqn_core.replay.buffers import FrameReplayBuffer
 from dqn_core.run import bf16_autocast, clip_grad_norm
@@ -92,8 +92,7 @@ def run_variant(variant: str, saved: dict, rb: FrameReplayBuffer, probe: torch.T
         first = monitor.read(update)
         state = optimizer.state.get(monitor.layer.weight)
         if state:  # the first layer's Adam denominators, sqrt(v_hat), against Dopamine's epsilon
-            beta2 = optimizer.param_groups[0]["betas"][1]
-            root_v = (state["exp_avg_sq"] / (1.0 - beta2 ** float(state["step"]))).sqrt()
+            root_v = adam_root_v_hat(state, optimizer.param_groups[0]["betas"][1])
             first["first_layer/sqrt_v_median"] = float(root_v.median())
             first["first_layer/sqrt_v_below_1.5e-4"] = float((root_v < 1.5e-4).float().mean())
         row = {"update": update, "filters_firing": int((conv1_out > 0).any(dim=2).any(dim=0).sum()),

@@ -5,8 +5,9 @@
 #   python experiments/seed_deaths.py <out>        # the table, once the runs are in
 #
 # ours: algos/dqn_atari.py with docs/pong/ours_seed1/config.json's settings (a 10M-step schedule, so epsilon
-#   falls over the first 1M steps as there; eps1.5e-4: fp32 with --adam-eps 1.5e-4), checkpoints with the buffer every 50k (100k = learning's start,
-#   for experiments/first_layer_offline.py), stopped once its 250k checkpoint and evaluation are written.
+#   falls over the first 1M steps as there; eps1.5e-4: fp32 with --adam-eps 1.5e-4), checkpoints with the buffer
+#   every 50k (100k = learning's start, for experiments/first_layer_offline.py), stopped once its 250k checkpoint
+#   and evaluation are written.
 # sb3: experiments/sb3_pong.py (the same settings in Stable-Baselines3) in the venv $SB3_VENV, which holds
 #   stable-baselines3 and ale-py, never this project's venv (python3 -m venv $SB3_VENV; $SB3_VENV/bin/pip install
 #   torch==2.13.0 stable-baselines3 ale-py opencv-python-headless); its networks at 150k and 250k go through
