@@ -8,11 +8,13 @@
 steps (100 observations of random play). A run is counted as dead when a layer has no unit alive on those
 observations at 250k: nothing reaches the layers after it, the Q-values are the same in every state, and
 no gradient reaches the layers before it. Its step of death is the live monitor's: the first reading (every
-1,000 steps, 128 stored observations) from which that layer stays 100 % dead. Writes ``<output>.md`` and
-``<output>.json``. With ``--trace <run> <run> ...`` (our runs' folder names), ``<output>_traces.md`` adds the
-live readings of those runs side by side every ``--trace-every`` steps from learning's start: conv1's dead
-share, the first layer's weight mean, largest filter sum, bias mean, Adam's next-step direction and its
-agreement, the largest gradient norm before clipping, the TD loss and the mean Q.
+1,000 steps, 128 stored observations) from which that layer stays 100 % dead. A layer with at most 10 % of its
+units alive at 250k (the live warning's threshold) is listed too, as "mostly dead". Writes ``<output>.md`` and
+``<output>.json``, and ``<output>.png`` (conv1's dead share and weight mean against steps, a line per run).
+With ``--trace <run> <run> ...`` (our runs' folder names), ``<output>_traces.md`` adds the live readings of
+those runs side by side every ``--trace-every`` steps from learning's start: conv1's dead share, the first
+layer's weight mean, largest filter sum, bias mean, Adam's next-step direction and its agreement, the largest
+gradient norm before clipping, the TD loss and the mean Q.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import tyro
 from dqn_core.run import read_scalars
 
 STEPS = (150_000, 250_000)
+WARN = 0.9  # the live warning's threshold (dqn_core.monitors.DeadUnits)
 GAMES = 10  # training games averaged before 250k
 LABELS = {"torso.1": "conv1", "torso.3": "conv2", "torso.5": "conv3", "head.1": "head.fc1"}  # the Nature CNN's ReLUs
 
@@ -74,8 +77,11 @@ def one_run(folder: Path) -> dict:
         config, seed = "SB3 DQN", settings["seed"]
         series: dict[str, list[tuple[int, float]]] = {}
         with (folder / "dead_units.csv").open() as f:
+            weight_mean = []
             for row in csv.DictReader(f):
                 series.setdefault(row["layer"], []).append((int(row["step"]), float(row["dead_fraction"])))
+                if row["layer"] == "conv1":
+                    weight_mean.append((int(row["step"]), float(row["conv1_weight_mean"])))
         with (folder / "episodes.csv").open() as f:
             games = [(int(r["step"]), float(r["return"])) for r in csv.DictReader(f)]
         evaluation = None
@@ -89,15 +95,19 @@ def one_run(folder: Path) -> dict:
         series = {tag.split("/", 1)[1]: [p for p in points if p[0] <= STEPS[-1]]
                   for tag, points in tags.items() if tag.startswith("dead_units/")}
         games = tags.get("charts/episodic_return", [])
+        weight_mean = [p for p in tags.get("first_layer/weight_mean", []) if p[0] <= STEPS[-1]]
         with (folder / "eval.csv").open() as f:
             evaluation = next((float(r["mean_return"]) for r in csv.DictReader(f) if int(r["step"]) == STEPS[-1]), None)
     alive = {step: alive_counts(folder / f"dead_units_{step}.md") for step in STEPS}
     died = [layer for layer, (count, _) in alive[STEPS[-1]].items() if count == 0]
+    warned = [layer for layer, (count, units) in alive[STEPS[-1]].items() if count <= (1 - WARN) * units]
     since = dead_since(series)
     returns = [value for step, value in games if step <= STEPS[-1]][-GAMES:]
     return {"folder": folder.name, "config": config, "seed": seed, "alive": {s: alive[s] for s in STEPS},
-            "dead_layers": died, "dead_since": {layer: since.get(layer) for layer in died},
-            "train_return_last_10": float(np.mean(returns)) if returns else None, "eval_250k": evaluation}
+            "dead_layers": died, "mostly_dead_layers": warned,
+            "dead_since": {layer: since.get(layer) for layer in died},
+            "train_return_last_10": float(np.mean(returns)) if returns else None, "eval_250k": evaluation,
+            "conv1_dead": series.get("conv1", []), "conv1_weight_mean": weight_mean}
 
 
 def cell(run: dict, step: int, layer: str = "conv1") -> str:
@@ -107,24 +117,54 @@ def cell(run: dict, step: int, layer: str = "conv1") -> str:
 
 def tables(runs: list[dict]) -> str:
     md = ["| configuration | seed | conv1 alive at 150k | conv1 alive at 250k | dead at 250k (no unit alive) | "
-          "dead since (live monitor) | last 10 training games | eval at 250k |", "|---|---|---|---|---|---|---|---|"]
+          "dead since (live monitor) | >= 90 % dead at 250k | last 10 training games | eval at 250k |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         since = ", ".join(f"{layer} {s:,}" if s is not None else f"{layer} -" for layer, s in r["dead_since"].items())
         train = "-" if r["train_return_last_10"] is None else f"{r['train_return_last_10']:.1f}"
         ev = "-" if r["eval_250k"] is None else f"{r['eval_250k']:.1f}"
         md.append(f"| {r['config']} | {r['seed']} | {cell(r, STEPS[0])} | {cell(r, STEPS[1])} | "
-                  f"{', '.join(r['dead_layers']) or 'none'} | {since or '-'} | {train} | {ev} |")
-    md += ["", "| configuration | seeds | dead at 250k | their dead layers | died at (steps) |",
-           "|---|---|---|---|---|"]
+                  f"{', '.join(r['dead_layers']) or 'none'} | {since or '-'} | "
+                  f"{', '.join(r['mostly_dead_layers']) or 'none'} | {train} | {ev} |")
+    md += ["", "| configuration | seeds | dead at 250k | their dead layers | died at (steps) | a layer >= 90 % dead "
+           "at 250k |", "|---|---|---|---|---|---|"]
     for config in sorted({r["config"] for r in runs}):
         group = [r for r in runs if r["config"] == config]
         dead = [r for r in group if r["dead_layers"]]
         layers = sorted({layer for r in dead for layer in r["dead_layers"]})
         steps = sorted(min(s for s in r["dead_since"].values() if s is not None) for r in dead
                        if any(s is not None for s in r["dead_since"].values()))
+        mostly = [r for r in group if r["mostly_dead_layers"]]
         md.append(f"| {config} | {len(group)} | {len(dead)} | {', '.join(layers) or '-'} | "
-                  f"{', '.join(f'{s:,}' for s in steps) or '-'} |")
+                  f"{', '.join(f'{s:,}' for s in steps) or '-'} | {len(mostly)} |")
     return "\n".join(md) + "\n"
+
+
+def plot(runs: list[dict], path: Path) -> None:
+    """conv1's dead share and weight mean against steps, a line per run, a colour per configuration."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    configs = sorted({r["config"] for r in runs})
+    colours = dict(zip(configs, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for ax, key, scale in ((axes[0], "conv1_dead", 100), (axes[1], "conv1_weight_mean", 1)):
+        labelled = set()
+        for r in runs:
+            if r[key]:
+                steps, values = zip(*r[key], strict=True)
+                ax.plot(steps, np.asarray(values) * scale, color=colours[r["config"]], lw=1,
+                        label=None if r["config"] in labelled else r["config"])
+                labelled.add(r["config"])
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set(xlabel="environment steps", ylabel="conv1 units dead on the probe batch (%)", ylim=(0, 100.5),
+                title="conv1 dead share (live monitor, 128 stored observations)")
+    axes[1].set(xlabel="environment steps", ylabel="mean of conv1's weights", title="conv1 weight mean")
+    fig.suptitle(f"Pong, {len(runs)} runs to 250k steps, a line per seed", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 TRACED = (("conv1 dead", "dead_units/conv1", "{:.0%}"), ("w mean", "first_layer/weight_mean", "{:+.5f}"),
@@ -167,6 +207,7 @@ def main(args: Args) -> None:
     out.with_suffix(".json").write_text(json.dumps(runs, indent=1) + "\n")
     out.with_suffix(".md").write_text(f"# python experiments/seed_deaths.py {args.folder}\n\n" + tables(runs))
     print(tables(runs))
+    plot(runs, out.with_suffix(".png"))
     if args.trace:
         missing = [name for name in args.trace if not (Path(args.folder) / name / "tb").is_dir()]
         if missing:

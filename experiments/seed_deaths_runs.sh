@@ -2,6 +2,7 @@
 # E15's runs (issue 61): one lane of Pong runs to 250k steps, each argument in turn, then their dead units.
 #
 #   experiments/seed_deaths_runs.sh <out> ours:<seed>:fp32 ours:<seed>:bf16 ours:<seed>:eps1.5e-4 sb3:<seed> ...
+#   (ours:<seed>:bf16-eps1.5e-4 is --bf16 with Dopamine's Adam epsilon)
 #   python experiments/seed_deaths.py <out>        # the table, once the runs are in
 #
 # ours: algos/dqn_atari.py with docs/pong/ours_seed1/config.json's settings (a 10M-step schedule, so epsilon
@@ -30,7 +31,8 @@ for item in "$@"; do
       fp32) flag="" ;;
       bf16) flag="--bf16" ;;
       eps1.5e-4) flag="--adam-eps 1.5e-4" ;;  # fp32 with Dopamine's Adam epsilon (E15)
-      *) log "unknown configuration $item (fp32, bf16 or eps1.5e-4)"; continue ;;
+      bf16-eps1.5e-4) flag="--bf16 --adam-eps 1.5e-4" ;;
+      *) log "unknown configuration $item (fp32, bf16, eps1.5e-4 or bf16-eps1.5e-4)"; continue ;;
     esac
     log "start $run"
     python algos/dqn_atari.py --env-id PongNoFrameskip-v4 --seed "$seed" $flag --total-timesteps 10000000 \
@@ -59,7 +61,7 @@ for item in "$@"; do
         && python scripts/dead_units.py --model "$out/$run/model_${step}.pt" > "$out/$run/dead_units_${step}.md"
     done
   else
-    log "unknown item $item (ours:<seed>:fp32|bf16|eps1.5e-4 or sb3:<seed>)"; continue
+    log "unknown item $item (ours:<seed>:fp32|bf16|eps1.5e-4|bf16-eps1.5e-4 or sb3:<seed>)"; continue
   fi
   log "end $run"
 done
