@@ -278,6 +278,9 @@ def layer_labels(network: nn.Module) -> dict[str, str]:
     return labels
 
 
+DEAD_WARNING = 0.9  # DeadUnits' default threshold: a layer at least this dead is named in the progress line
+
+
 class DeadUnits:
     """``dead_units/<layer>``: the fraction of the layer's units that are 0 on every state of the probe batch
     (NaN where the layer's output holds NaN or inf), the network in eval mode (noise-free)."""
@@ -285,7 +288,7 @@ class DeadUnits:
     name = "dead_units"
     nonfinite_means = "the layer's output on the probe batch holds NaN or inf"
 
-    def __init__(self, network: nn.Module, buffer: Any, probe_size: int = 128, threshold: float = 0.9,
+    def __init__(self, network: nn.Module, buffer: Any, probe_size: int = 128, threshold: float = DEAD_WARNING,
                  seed: int = 0):
         if getattr(network, "recurrent", False):
             raise TypeError("dead_units reads feed-forward networks; this one is recurrent")

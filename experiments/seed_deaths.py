@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 import tyro
 
+from dqn_core.monitors import DEAD_WARNING
 from dqn_core.run import read_scalars
 
 STEPS = (150_000, 250_000)
-WARN = 0.9  # the live warning's threshold (dqn_core.monitors.DeadUnits)
 GAMES = 10  # training games averaged before 250k
 LABELS = {"torso.1": "conv1", "torso.3": "conv2", "torso.5": "conv3", "head.1": "head.fc1"}  # the Nature CNN's ReLUs
 
@@ -100,7 +100,7 @@ def one_run(folder: Path) -> dict:
             evaluation = next((float(r["mean_return"]) for r in csv.DictReader(f) if int(r["step"]) == STEPS[-1]), None)
     alive = {step: alive_counts(folder / f"dead_units_{step}.md") for step in STEPS}
     died = [layer for layer, (count, _) in alive[STEPS[-1]].items() if count == 0]
-    warned = [layer for layer, (count, units) in alive[STEPS[-1]].items() if count <= (1 - WARN) * units]
+    warned = [layer for layer, (count, units) in alive[STEPS[-1]].items() if count <= (1 - DEAD_WARNING) * units]
     since = dead_since(series)
     returns = [value for step, value in games if step <= STEPS[-1]][-GAMES:]
     return {"folder": folder.name, "config": config, "seed": seed, "alive": {s: alive[s] for s in STEPS},
